@@ -1,0 +1,13 @@
+"""quasirigid_sim: dissipative Euler equations of a quasi-rigid free body.
+
+The physics core (re-exported here) imports no ROS; the ROS 2 node lives in
+:mod:`quasirigid_sim.node` and the MCAP / rerun telemetry in
+:mod:`quasirigid_sim.telemetry`.
+"""
+
+__version__ = "0.1.0"
+
+from .core import *  # noqa: E402,F403
+from .core import __all__ as _core_all  # noqa: E402
+
+__all__ = ["__version__", *_core_all]

@@ -1,0 +1,228 @@
+"""Command line: ``quasirigid-sim run | paper | replay``.
+
+Offline use of the core (and of the telemetry writers); no ROS needed.
+Bad input prints one line naming the parameter and its allowed range and
+exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .core.config import ConfigError, preset_path, split_parameters
+from .core.parameters import ParameterError, SimParameters
+
+DEFAULT_T_END = 300.0
+DEFAULT_DT_OUT = 0.05
+EXACT_SOURCE_ROTVEC = [math.pi / 2, 0.0, 0.0]
+
+
+class UsageError(Exception):
+    """Bad command line: one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage dump
+        raise UsageError(message)
+
+
+def _axis_arg(name: str, values: list[float] | None) -> Any:
+    if values is None:
+        return None
+    if len(values) not in (1, 3):
+        raise ParameterError(name, values, "1 number (isotropic) or 3 numbers (per principal axis)")
+    return values[0] if len(values) == 1 else values
+
+
+def _vec_arg(name: str, values: list[float] | None) -> Any:
+    if values is not None and len(values) != 3:
+        raise ParameterError(name, values, "3 numbers")
+    return values
+
+
+def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str, Any]]:
+    """Parameters from ``--config``/``--preset`` overlaid with the flags."""
+    values: dict[str, Any] = {}
+    run: dict[str, Any] = {}
+    source = args.config or args.preset
+    if source:
+        from .core.config import read_parameter_file
+
+        values = read_parameter_file(preset_path(source))
+        _, _, run = split_parameters(values)  # validates the file on its own first
+    overrides = {
+        "model": args.model,
+        "d": _axis_arg("d", args.d),
+        "gamma": _axis_arg("gamma", args.gamma),
+        "sigma": _axis_arg("sigma", args.sigma),
+        "rest_moments": _vec_arg("rest_moments", args.rest_moments),
+        "box_sides": _vec_arg("box_sides", args.box_sides),
+        "mass": args.mass,
+        "angular_momentum": _vec_arg("angular_momentum", args.angular_momentum),
+        "initial_rotvec": _vec_arg("initial_rotvec", args.initial_rotvec),
+        "rtol": args.rtol,
+        "atol": args.atol,
+    }
+    if args.exact_initial_state:
+        if args.initial_rotvec is not None:
+            raise ParameterError("initial_rotvec", args.initial_rotvec,
+                                 "not together with --exact-initial-state")
+        overrides["initial_rotvec"] = EXACT_SOURCE_ROTVEC
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        if key in ("d", "gamma", "sigma"):
+            values.pop(key + "_axes", None)  # a flag beats the file's per-axis form
+        if key == "rest_moments":
+            values.pop("box_sides", None)
+        values[key] = value
+    params, _, file_run = split_parameters(values)
+    run = {**run, **file_run}
+    return params, run
+
+
+def _add_model_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("model (override the config file)")
+    g.add_argument("--config", metavar="FILE.yaml",
+                   help="ROS 2 parameter file (/**: ros__parameters: ...), e.g. config/case_e.yaml")
+    g.add_argument("--preset", metavar="NAME", help="shipped preset: case_a … case_e (source Fig. 2)")
+    g.add_argument("--model", choices=["dissipative", "euler"],
+                   help="dissipative Euler equations or Euler's rigid limit (default dissipative)")
+    g.add_argument("--d", type=float, nargs="+", metavar="D",
+                   help="orientational diffusion d ≥ 0: D, or D1 D2 D3 per principal axis (default 0.1)")
+    g.add_argument("--gamma", type=float, nargs="+", metavar="G",
+                   help="dilational friction γ ≥ 0: G or G1 G2 G3 (default 0.05)")
+    g.add_argument("--sigma", type=float, nargs="+", metavar="S",
+                   help="equilibrium covariance Σ > 0 of the moments: S or S1 S2 S3 (default 0.1)")
+    g.add_argument("--rest-moments", type=float, nargs="+", metavar="M",
+                   help="rest central moments M1 M2 M3 > 0 (default 1/16 1/4 1)")
+    g.add_argument("--box-sides", type=float, nargs="+", metavar="A",
+                   help="rest body as a box with sides A1 A2 A3 (M = m a²/12); overrides --rest-moments")
+    g.add_argument("--mass", type=float, help="body mass m > 0 (default 1)")
+    g.add_argument("--angular-momentum", type=float, nargs="+", metavar="S",
+                   help="angular momentum S, lab frame, 3 numbers (default 0 0 4.25)")
+    g.add_argument("--initial-rotvec", type=float, nargs="+", metavar="X",
+                   help="initial rotation vector Λ(0) X Y Z, body→lab (presets: π/2 0 0.01)")
+    g.add_argument("--exact-initial-state", action="store_true",
+                   help="the source's Λ(0) = (π/2, 0, 0): e₂ exactly on S, an unstable "
+                        "equilibrium whose first flip depends on round-off")
+    g.add_argument("--rtol", type=float, help="relative tolerance, 1e-14 … 1e-3 (default 1e-10)")
+    g.add_argument("--atol", type=float, help="absolute tolerance, (0, 1e-3] (default 1e-12)")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """The ``quasirigid-sim`` argument parser."""
+    parser = _Parser(prog="quasirigid-sim", description=(
+        "Dissipative Euler equations of a quasi-rigid free body: Dzhanibekov flips "
+        "and precession relaxation (de la Torre & Español)."))
+    parser.add_argument("--version", action="version", version=__version__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="one offline run with a summary", description=(
+        "Integrate t = 0..t_end, print the verdict (flipping / relaxed / blew_up), "
+        "flip times, relaxation time, final energies and moments."))
+    _add_model_flags(run)
+    run.add_argument("--t-end", type=float, help=f"end time > 0 (default {DEFAULT_T_END:g})")
+    run.add_argument("--dt-out", type=float, help=f"sample interval (default {DEFAULT_DT_OUT:g})")
+    run.add_argument("--csv", metavar="PATH", help="write the samples: t,qw,qx,qy,qz,M1..3,Pi1..3,"
+                     "I1..3,K_rot,K_dil,V_el,E_mech,E_dissipated")
+    run.add_argument("--mcap", metavar="PATH", help="write the node's topics to an MCAP file (ROS 2 CDR)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    paper = sub.add_parser("paper", help="the source's five cases (Fig. 2): figure and table",
+                           description="Run the presets case_a … case_e and write fig2.png, "
+                           "cases.md and cases.csv.")
+    paper.add_argument("--out", default="out/paper", metavar="DIR", help="output folder (default out/paper)")
+    paper.add_argument("--t-end", type=float, help="override the presets' end time")
+
+    replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint")
+    replay.add_argument("mcap", metavar="FILE.mcap")
+    replay.add_argument("--rrd", metavar="OUT.rrd", help="write a .rrd file (default FILE.rrd)")
+    replay.add_argument("--spawn", action="store_true", help="open a local rerun viewer (127.0.0.1)")
+    return parser
+
+
+class _Progress:
+    def __init__(self, t_end: float, enabled: bool) -> None:
+        self.t_end = t_end
+        self.enabled = enabled
+        self.start = time.monotonic()
+
+    def __call__(self, t: float) -> None:
+        if not self.enabled:
+            return
+        frac = min(t / self.t_end, 1.0)
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] t = {t:9.2f} / {self.t_end:g}  "
+                         f"{time.monotonic() - self.start:6.1f} s")
+        if frac >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """``quasirigid-sim run``."""
+    from .core.run import sample_times, simulate
+
+    params, run = build_parameters(args)
+    t_end = args.t_end if args.t_end is not None else float(run.get("t_end", DEFAULT_T_END))
+    dt_out = args.dt_out if args.dt_out is not None else float(run.get("dt_out", DEFAULT_DT_OUT))
+    sample_times(t_end, dt_out)  # validate before starting
+    progress = _Progress(t_end, enabled=not args.no_progress and sys.stderr.isatty())
+    result = simulate(params, t_end, dt_out, progress=progress)
+    summary = result.summary()
+    if args.csv:
+        result.trajectory.write_csv(args.csv)
+    if args.mcap:
+        from .telemetry.mcap_writer import write_trajectory
+
+        write_trajectory(args.mcap, result.trajectory, summary.events)
+    print(summary.as_text())
+    print(f"solver: {result.stats.nsteps} steps, {result.stats.nfev} evaluations")
+    if args.csv:
+        print(f"wrote {args.csv} ({len(result.trajectory)} rows)")
+    if args.mcap:
+        print(f"wrote {args.mcap}")
+    return 1 if result.blow_up else 0
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
+    """``quasirigid-sim paper``."""
+    from .paper import run_paper
+
+    table = run_paper(Path(args.out), t_end=args.t_end)
+    print(table)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``quasirigid-sim replay``."""
+    from .telemetry.replay import replay
+
+    out = replay(Path(args.mcap), rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn)
+    if out is not None:
+        print(f"wrote {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    parser = make_parser()
+    try:
+        args = parser.parse_args(argv)
+        return {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay}[args.command](args)
+    except (UsageError, ParameterError, ConfigError) as err:
+        print(f"quasirigid-sim: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""Parameter files in the ROS 2 format (``/**: ros__parameters: {...}``).
+
+The same presets load into the CLI and into ``sim_node`` (``--params-file``).
+Keys that only the node uses are accepted here and returned apart.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .parameters import ParameterError, SimParameters
+
+#: parameters of the ROS node that are not part of the model
+NODE_KEYS = (
+    "publish_rate", "real_time_factor", "record_mcap", "rerun", "frame_id",
+    "use_sim_time", "flip_threshold", "relaxed_angle_deg", "relaxed_hold_time",
+)
+#: keys a preset may carry for offline runs
+RUN_KEYS = ("t_end", "dt_out")
+
+
+class ConfigError(ParameterError):
+    """A parameter file cannot be read or has the wrong shape."""
+
+
+def read_parameter_file(path: str | Path) -> dict[str, Any]:
+    """Flat ``ros__parameters`` mapping of the first node entry of a file."""
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ConfigError("config", str(path), f"a readable YAML file ({err.strerror})") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError("config", str(path), f"valid YAML ({err})") from None
+    shape = "a mapping '<node or /**>: {ros__parameters: {...}}'"
+    if not isinstance(doc, Mapping) or not doc:
+        raise ConfigError("config", str(path), shape)
+    entry = next(iter(doc.values()))
+    if not isinstance(entry, Mapping) or "ros__parameters" not in entry:
+        raise ConfigError("config", str(path), shape)
+    values = entry["ros__parameters"]
+    if not isinstance(values, Mapping):
+        raise ConfigError("config", str(path), shape)
+    return dict(values)
+
+
+def split_parameters(values: Mapping[str, Any]) -> tuple[SimParameters, dict[str, Any], dict[str, Any]]:
+    """Model parameters (validated), node-only keys, run keys.
+
+    Unknown keys raise :class:`ParameterError` naming the key.
+    """
+    node = {k: v for k, v in values.items() if k in NODE_KEYS}
+    run = {k: v for k, v in values.items() if k in RUN_KEYS}
+    model = {k: v for k, v in values.items() if k not in NODE_KEYS and k not in RUN_KEYS}
+    unknown = sorted(set(model) - set(SimParameters.KEYS))
+    if unknown:
+        allowed = ", ".join(SimParameters.KEYS + NODE_KEYS + RUN_KEYS)
+        raise ParameterError(unknown[0], model[unknown[0]], "a known key: " + allowed)
+    return SimParameters.from_mapping(model), node, run
+
+
+def load_config(path: str | Path) -> tuple[SimParameters, dict[str, Any], dict[str, Any]]:
+    """Read and validate a parameter file: (model parameters, node keys, run keys)."""
+    return split_parameters(read_parameter_file(path))
+
+
+def preset_dir() -> Path:
+    """Folder of the shipped presets (the source's five cases).
+
+    The source tree's ``config/`` (editable installs, colcon ``--symlink-install``),
+    else ``<prefix>/share/quasirigid_sim/config`` of this Python or of an
+    ament prefix.
+    """
+    candidates = [Path(__file__).resolve().parents[2] / "config",
+                  Path(sys.prefix) / "share" / "quasirigid_sim" / "config"]
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            candidates.append(Path(prefix) / "share" / "quasirigid_sim" / "config")
+    for candidate in candidates:
+        if (candidate / "case_e.yaml").is_file():
+            return candidate
+    raise FileNotFoundError("preset folder not found: " + ", ".join(map(str, candidates)))
+
+
+def preset_path(name: str) -> Path:
+    """Path of a shipped preset by name (``case_a`` … ``case_e``) or a file path."""
+    path = Path(name)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    found = preset_dir() / f"{name}.yaml"
+    if not found.is_file():
+        names = sorted(p.stem for p in preset_dir().glob("*.yaml"))
+        raise ConfigError("preset", name, "one of " + ", ".join(names))
+    return found

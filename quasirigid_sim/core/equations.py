@@ -1,0 +1,145 @@
+"""Right-hand side of the dissipative Euler equations (compiled) and energies.
+
+State layout (12 numbers), chosen to remove the two singularities of the
+source's variables (MODEL.md, hazards 1 and 2):
+
+* ``y[0:4]``  unit quaternion (w, x, y, z) of Q, body → lab. Regular
+  everywhere, unlike the rotation vector Λ at |Λ| = 2π.
+* ``y[4:7]``  shape coordinates r_α with M_α = r_α²; regular at M_α → 0,
+  where ν = Π/M is singular.
+* ``y[7:10]`` v_α = dr_α/dt, so Π_α = 2 r_α v_α and K_dil = 2 Σ v_α².
+* ``y[10]``   energy dissipated by orientational diffusion, ∫ (Ω×S)ᵀD(Ω×S) dt
+* ``y[11]``   energy dissipated by dilational friction, ∫ Σ γ_α Π_α²/M_α dt
+
+Everything is computed in the principal (body) frame: with s = Qᵀ S,
+Ω_p = s / I, the body-frame angular velocity of the principal axes is
+ω = Ω_p − d ∘ (Ω_p × s) and dq/dt = ½ q ⊗ (0, ω).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .parameters import SimParameters
+
+N_STATE = 12
+QUAT = slice(0, 4)
+SHAPE = slice(4, 7)
+SHAPE_RATE = slice(7, 10)
+E_DIFFUSION = 10
+E_FRICTION = 11
+
+# Layout of the flat parameter vector handed to compiled code.
+P_D, P_GAMMA, P_SIGMA, P_REST, P_S, P_RIGID, P_MOMENT_LIMIT = 0, 3, 6, 9, 12, 15, 16
+N_PARAMS = 17
+
+# Moments beyond this multiple of the largest rest moment mean the body has no
+# elastic equilibrium at this spin (MODEL.md, hazard 5).
+MOMENT_LIMIT_FACTOR = 1000.0
+
+
+def pack_parameters(params: SimParameters) -> np.ndarray:
+    """Flatten a parameter set into the vector the compiled kernels read."""
+    p = np.zeros(N_PARAMS)
+    p[P_D:P_D + 3] = 0.0 if params.rigid else params.d
+    p[P_GAMMA:P_GAMMA + 3] = params.gamma
+    p[P_SIGMA:P_SIGMA + 3] = params.sigma
+    p[P_REST:P_REST + 3] = params.rest_moments
+    p[P_S:P_S + 3] = params.angular_momentum
+    p[P_RIGID] = 1.0 if params.rigid else 0.0
+    p[P_MOMENT_LIMIT] = MOMENT_LIMIT_FACTOR * params.rest_moments.max()
+    return p
+
+
+def initial_state(params: SimParameters) -> np.ndarray:
+    """State vector at t = 0 from Λ(0), M(0) and Π(0)."""
+    y = np.zeros(N_STATE)
+    y[QUAT] = quaternion_from_rotvec(params.initial_rotvec)
+    r = np.sqrt(params.start_moments)
+    y[SHAPE] = r
+    y[SHAPE_RATE] = params.start_dilational_momentum / (2.0 * r)
+    return y
+
+
+def quaternion_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of exp([Λ]×); any |Λ| is fine."""
+    theta = float(np.linalg.norm(rotvec))
+    half = 0.5 * theta
+    # sin(θ/2)/θ with its series near 0
+    k = 0.5 - theta**2 / 48.0 if theta < 1e-4 else np.sin(half) / theta
+    return np.array([np.cos(half), *(k * np.asarray(rotvec, dtype=float))])
+
+
+@numba.njit(cache=True, fastmath=False)
+def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """dy/dt of the dissipative (or, with p[P_RIGID], Euler's rigid) equations."""
+    w, x, yq, z = y[0], y[1], y[2], y[3]
+    norm = np.sqrt(w * w + x * x + yq * yq + z * z)
+    wn, xn, yn, zn = w / norm, x / norm, yq / norm, z / norm
+    s0, s1, s2 = p[P_S], p[P_S + 1], p[P_S + 2]
+    # s = Qᵀ S: rotate S by the conjugate quaternion (u → −u)
+    ux, uy, uz = -xn, -yn, -zn
+    tx = 2.0 * (uy * s2 - uz * s1)
+    ty = 2.0 * (uz * s0 - ux * s2)
+    tz = 2.0 * (ux * s1 - uy * s0)
+    b0 = s0 + wn * tx + (uy * tz - uz * ty)
+    b1 = s1 + wn * ty + (uz * tx - ux * tz)
+    b2 = s2 + wn * tz + (ux * ty - uy * tx)
+
+    rigid = p[P_RIGID] != 0.0
+    if rigid:
+        m0, m1, m2 = p[P_REST], p[P_REST + 1], p[P_REST + 2]
+    else:
+        m0, m1, m2 = y[4] * y[4], y[5] * y[5], y[6] * y[6]
+    trace = m0 + m1 + m2
+    i0, i1, i2 = 4.0 * (trace - m0), 4.0 * (trace - m1), 4.0 * (trace - m2)
+    o0, o1, o2 = b0 / i0, b1 / i1, b2 / i2          # Ω_p
+    c0 = o1 * b2 - o2 * b1                          # Ω_p × s = R (Ω × S)
+    c1 = o2 * b0 - o0 * b2
+    c2 = o0 * b1 - o1 * b0
+    d0, d1, d2 = p[P_D], p[P_D + 1], p[P_D + 2]
+    a0, a1, a2 = o0 - d0 * c0, o1 - d1 * c1, o2 - d2 * c2   # ω, body frame
+    # dq/dt = ½ q ⊗ (0, ω); uses q itself so |q| is an exact invariant
+    out[0] = 0.5 * (-x * a0 - yq * a1 - z * a2)
+    out[1] = 0.5 * (w * a0 + yq * a2 - z * a1)
+    out[2] = 0.5 * (w * a1 + z * a0 - x * a2)
+    out[3] = 0.5 * (w * a2 + x * a1 - yq * a0)
+    if rigid:
+        for k in range(4, 12):
+            out[k] = 0.0
+        return
+    omega_sq = o0 * o0 + o1 * o1 + o2 * o2
+    r0, r1, r2 = y[4], y[5], y[6]
+    v0, v1, v2 = y[7], y[8], y[9]
+    g0, g1, g2 = p[P_GAMMA], p[P_GAMMA + 1], p[P_GAMMA + 2]
+    out[4] = v0
+    out[5] = v1
+    out[6] = v2
+    # dv/dt = r (|Ω_p|² − Ω_p,α²) − ½ r σ_α − γ v, σ_α = (M_α − M_rest)/Σ_α
+    out[7] = r0 * (omega_sq - o0 * o0) - 0.5 * r0 * (m0 - p[P_REST]) / p[P_SIGMA] - g0 * v0
+    out[8] = r1 * (omega_sq - o1 * o1) - 0.5 * r1 * (m1 - p[P_REST + 1]) / p[P_SIGMA + 1] - g1 * v1
+    out[9] = r2 * (omega_sq - o2 * o2) - 0.5 * r2 * (m2 - p[P_REST + 2]) / p[P_SIGMA + 2] - g2 * v2
+    out[10] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
+    out[11] = 4.0 * (g0 * v0 * v0 + g1 * v1 * v1 + g2 * v2 * v2)
+
+
+# --- vectorised quantities over samples (numpy, not compiled) --------------
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices Q (…, 3, 3) of unit quaternions (…, 4), w first.
+
+    Columns of Q are the principal unit vectors e₁, e₂, e₃ in the lab frame.
+    """
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def principal_inertia(moments: np.ndarray) -> np.ndarray:
+    """I_α = 4 (M₁ + M₂ + M₃ − M_α), principal moments of inertia."""
+    return 4.0 * (moments.sum(axis=-1, keepdims=True) - moments)

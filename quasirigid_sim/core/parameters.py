@@ -1,0 +1,252 @@
+"""Validated parameter set of the dissipative Euler equations.
+
+Symbols follow the source (de la Torre & Español):
+
+* ``d``      orientational diffusion coefficients d_α (principal frame), ≥ 0
+* ``gamma``  dilational friction γ_α, ≥ 0
+* ``sigma``  diagonal Σ_α of the equilibrium covariance of the central
+  moments (inverse elastic constants), > 0
+* ``rest_moments``  M^rest, the central moments (eigenvalues of the gyration
+  tensor) of the undeformed body
+* ``angular_momentum``  S, constant in the lab frame
+* ``initial_rotvec``  Λ(0), rotation vector of the body→lab rotation
+
+Every check raises :class:`ParameterError`, which names the parameter, the
+value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+MODELS = ("dissipative", "euler")
+
+
+class ParameterError(ValueError):
+    """A parameter is missing, of the wrong kind or out of its allowed range."""
+
+    def __init__(self, name: str, value: Any, allowed: str) -> None:
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"parameter '{name}' = {value!r} is invalid: allowed {allowed}")
+
+
+def _as_float(name: str, value: Any, allowed: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(name, value, allowed)
+    x = float(value)
+    if not math.isfinite(x):
+        raise ParameterError(name, value, allowed)
+    return x
+
+
+def axis_values(name: str, value: Any, *, minimum: float, strict: bool) -> np.ndarray:
+    """Return a per-axis triple from a scalar (isotropic) or three numbers.
+
+    ``strict`` makes ``minimum`` exclusive.
+    """
+    bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+    allowed = f"a finite number {bound}, or 3 such numbers (one per principal axis)"
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = list(np.asarray(value, dtype=object).ravel()) if isinstance(value, np.ndarray) else list(value)
+        if len(items) != 3:
+            raise ParameterError(name, value, allowed)
+        out = np.array([_as_float(name, v, allowed) for v in items])
+    else:
+        out = np.full(3, _as_float(name, value, allowed))
+    if np.any(out <= minimum) if strict else np.any(out < minimum):
+        raise ParameterError(name, value, allowed)
+    return out
+
+
+def vector3(name: str, value: Any, *, nonzero: bool = False) -> np.ndarray:
+    """Return a finite 3-vector; ``nonzero`` also forbids the zero vector."""
+    allowed = "3 finite numbers" + (", not all zero" if nonzero else "")
+    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3:
+        raise ParameterError(name, value, allowed)
+    out = np.array([_as_float(name, v, allowed) for v in value])
+    if nonzero and not np.any(out):
+        raise ParameterError(name, value, allowed)
+    return out
+
+
+def rest_moments_of_box(sides: Any, mass: Any) -> np.ndarray:
+    """Central moments M_α = m a_α² / 12 of a homogeneous box with sides a_α."""
+    mass_value = _as_float("mass", mass, "a finite number > 0")
+    if mass_value <= 0:
+        raise ParameterError("mass", mass, "a finite number > 0")
+    if not isinstance(sides, (list, tuple, np.ndarray)):
+        raise ParameterError("box_sides", sides, "3 finite numbers > 0")
+    sides_value = axis_values("box_sides", sides, minimum=0.0, strict=True)
+    return mass_value * sides_value**2 / 12.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SimParameters:
+    """Everything that defines one run of the model (see module docstring).
+
+    Build it with :meth:`from_mapping` (validated) or :meth:`replace`; arrays
+    are per principal axis (index 0 ↔ e₁).
+    """
+
+    model: str = "dissipative"
+    d: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 0.1))
+    gamma: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 0.05))
+    sigma: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 0.1))
+    rest_moments: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([1 / 16, 1 / 4, 1.0])
+    )
+    mass: float = 1.0
+    angular_momentum: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([0.0, 0.0, 4.25])
+    )
+    initial_rotvec: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([math.pi / 2, 0.0, 0.0])
+    )
+    initial_moments: np.ndarray | None = None
+    initial_dilational_momentum: np.ndarray | None = None
+    rtol: float = 1e-10
+    atol: float = 1e-12
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    # Keys accepted by from_mapping, in the ROS parameter spelling.
+    KEYS = (
+        "model", "d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes",
+        "rest_moments", "box_sides", "mass", "angular_momentum", "initial_rotvec",
+        "initial_moments", "initial_dilational_momentum", "rtol", "atol",
+    )
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> SimParameters:
+        """Validate a flat mapping of parameters (the ROS parameter names).
+
+        ``d``/``gamma``/``sigma`` take a number (isotropic) or 3 numbers; the
+        per-axis keys ``d_axes``/``gamma_axes``/``sigma_axes``, when given and
+        non-empty, override the isotropic value. ``box_sides`` (with ``mass``),
+        when given and non-empty, overrides ``rest_moments``. Empty lists mean
+        "not given", as in a ROS parameter file. Unknown keys are errors.
+        """
+        unknown = sorted(set(values) - set(cls.KEYS))
+        if unknown:
+            raise ParameterError(unknown[0], values[unknown[0]], "one of: " + ", ".join(cls.KEYS))
+        kwargs: dict[str, Any] = {}
+        for key in ("model", "mass", "rtol", "atol", "angular_momentum", "initial_rotvec"):
+            if key in values:
+                kwargs[key] = values[key]
+        for key in ("d", "gamma", "sigma"):
+            per_axis = values.get(key + "_axes")
+            if per_axis is not None and not _is_empty(per_axis):
+                kwargs[key] = _checked_axes(key + "_axes", key, per_axis)
+            elif key in values:
+                kwargs[key] = _checked_axes(key, key, values[key])
+        sides = values.get("box_sides")
+        if sides is not None and not _is_empty(sides):
+            kwargs["rest_moments"] = rest_moments_of_box(sides, values.get("mass", 1.0))
+        elif "rest_moments" in values:
+            kwargs["rest_moments"] = values["rest_moments"]
+        for key in ("initial_moments", "initial_dilational_momentum"):
+            if key in values and not _is_empty(values[key]):
+                kwargs[key] = values[key]
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> SimParameters:
+        """A validated copy with some fields changed (scalars broadcast)."""
+        for key in ("d", "gamma", "sigma"):
+            if key in changes:
+                changes[key] = _checked_axes(key, key, changes[key])
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def rigid(self) -> bool:
+        """True for Euler's rigid equations (M ≡ M^rest, Π ≡ 0, no diffusion)."""
+        return self.model == "euler"
+
+    @property
+    def start_moments(self) -> np.ndarray:
+        """M(0): the rest moments unless given (always the rest moments if rigid)."""
+        if self.rigid or self.initial_moments is None:
+            return self.rest_moments.copy()
+        return self.initial_moments.copy()
+
+    @property
+    def start_dilational_momentum(self) -> np.ndarray:
+        """Π(0): zero unless given (always zero if rigid)."""
+        if self.rigid or self.initial_dilational_momentum is None:
+            return np.zeros(3)
+        return self.initial_dilational_momentum.copy()
+
+    def as_mapping(self) -> dict[str, Any]:
+        """The parameters as plain lists and numbers (the ROS parameter names)."""
+        out: dict[str, Any] = {
+            "model": self.model,
+            "d_axes": self.d.tolist(),
+            "gamma_axes": self.gamma.tolist(),
+            "sigma_axes": self.sigma.tolist(),
+            "rest_moments": self.rest_moments.tolist(),
+            "mass": self.mass,
+            "angular_momentum": self.angular_momentum.tolist(),
+            "initial_rotvec": self.initial_rotvec.tolist(),
+            "rtol": self.rtol,
+            "atol": self.atol,
+        }
+        if self.initial_moments is not None:
+            out["initial_moments"] = self.initial_moments.tolist()
+        if self.initial_dilational_momentum is not None:
+            out["initial_dilational_momentum"] = self.initial_dilational_momentum.tolist()
+        return out
+
+
+def _is_empty(value: Any) -> bool:
+    return isinstance(value, (list, tuple, np.ndarray)) and len(value) == 0
+
+
+def _checked_axes(report_name: str, key: str, value: Any) -> np.ndarray:
+    strict = key == "sigma"
+    return axis_values(report_name, value, minimum=0.0, strict=strict)
+
+
+def validate(p: SimParameters) -> None:
+    """Check a parameter set in place; arrays are normalised to float arrays."""
+    if p.model not in MODELS:
+        raise ParameterError("model", p.model, "one of " + " | ".join(MODELS))
+    setter = object.__setattr__
+    setter(p, "d", _checked_axes("d", "d", p.d))
+    setter(p, "gamma", _checked_axes("gamma", "gamma", p.gamma))
+    setter(p, "sigma", _checked_axes("sigma", "sigma", p.sigma))
+    rest = vector3("rest_moments", p.rest_moments)
+    if np.any(rest <= 0):
+        raise ParameterError(
+            "rest_moments", p.rest_moments,
+            "3 finite numbers > 0 (eigenvalues of the gyration tensor of a body)",
+        )
+    setter(p, "rest_moments", rest)
+    mass = _as_float("mass", p.mass, "a finite number > 0")
+    if mass <= 0:
+        raise ParameterError("mass", p.mass, "a finite number > 0")
+    setter(p, "mass", mass)
+    setter(p, "angular_momentum", vector3("angular_momentum", p.angular_momentum, nonzero=True))
+    setter(p, "initial_rotvec", vector3("initial_rotvec", p.initial_rotvec))
+    if p.initial_moments is not None:
+        moments = vector3("initial_moments", p.initial_moments)
+        if np.any(moments <= 0):
+            raise ParameterError("initial_moments", p.initial_moments, "3 finite numbers > 0")
+        setter(p, "initial_moments", moments)
+    if p.initial_dilational_momentum is not None:
+        setter(p, "initial_dilational_momentum",
+               vector3("initial_dilational_momentum", p.initial_dilational_momentum))
+    rtol = _as_float("rtol", p.rtol, "a finite number in [1e-14, 1e-3]")
+    if not 1e-14 <= rtol <= 1e-3:
+        raise ParameterError("rtol", p.rtol, "a finite number in [1e-14, 1e-3]")
+    setter(p, "rtol", rtol)
+    atol = _as_float("atol", p.atol, "a finite number in (0, 1e-3]")
+    if not 0 < atol <= 1e-3:
+        raise ParameterError("atol", p.atol, "a finite number in (0, 1e-3]")
+    setter(p, "atol", atol)

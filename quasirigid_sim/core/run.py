@@ -1,0 +1,66 @@
+"""Bulk runs: t = 0..t_end sampled every dt_out, with the run's verdict."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+
+from .analysis import DetectorSettings, RunSummary, analyse
+from .integrator import BlowUpError, Integrator, SolverStats
+from .parameters import ParameterError, SimParameters
+from .trajectory import Trajectory
+
+#: samples per chunk of a bulk run (between progress reports)
+CHUNK_SAMPLES = 2000
+
+
+@dataclasses.dataclass
+class RunResult:
+    """A sampled run; ``blow_up`` is set when it stopped early."""
+
+    trajectory: Trajectory
+    blow_up: BlowUpError | None
+    stats: SolverStats
+
+    def summary(self, settings: DetectorSettings | None = None) -> RunSummary:
+        """Verdict, flips and relaxation of this run."""
+        return analyse(self.trajectory, settings, self.blow_up.reason if self.blow_up else None)
+
+
+def sample_times(t_end: float, dt_out: float) -> np.ndarray:
+    """Multiples of dt_out from 0 to t_end inclusive (t_end included if a multiple)."""
+    if not np.isfinite(t_end) or t_end <= 0:
+        raise ParameterError("t_end", t_end, "a finite number > 0")
+    if not np.isfinite(dt_out) or not 0 < dt_out <= t_end:
+        raise ParameterError("dt_out", dt_out, f"a finite number in (0, t_end = {t_end:g}]")
+    n = int(np.floor(t_end / dt_out * (1 + 1e-12) + 1e-9))
+    return dt_out * np.arange(n + 1)
+
+
+def simulate(params: SimParameters, t_end: float, dt_out: float,
+             progress: Callable[[float], None] | None = None) -> RunResult:
+    """Integrate from t = 0 to t_end; sample every dt_out by dense output.
+
+    The steps do not depend on ``progress`` or on chunking: the run is the
+    same as one solver call to t_end. A blow-up ends the run early and is
+    returned in :attr:`RunResult.blow_up` with the samples reached so far.
+    """
+    times = sample_times(t_end, dt_out)
+    samples = np.empty((times.size, 12))
+    integ = Integrator(params)
+    failure: BlowUpError | None = None
+    done = 0
+    try:
+        while done < times.size:
+            done = integ.fill_samples(times, samples, done, min(done + CHUNK_SAMPLES, times.size),
+                                      float(t_end))
+            if progress is not None:
+                progress(float(times[done - 1]))
+    except BlowUpError as err:
+        failure = err
+        done += err.samples.shape[0]
+    t, y = times[:done], samples[:done]
+    return RunResult(Trajectory(t, y, params), failure, integ.stats)
+

@@ -1,0 +1,183 @@
+"""Samples of a run and the physical quantities derived from them."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+
+import numpy as np
+
+from .equations import (
+    E_DIFFUSION,
+    E_FRICTION,
+    QUAT,
+    SHAPE,
+    SHAPE_RATE,
+    principal_inertia,
+    quaternion_to_matrix,
+)
+from .parameters import SimParameters
+
+#: CSV columns of ``quasirigid-sim run --csv``, in order.
+CSV_COLUMNS = (
+    "t", "qw", "qx", "qy", "qz", "M1", "M2", "M3", "Pi1", "Pi2", "Pi3",
+    "I1", "I2", "I3", "K_rot", "K_dil", "V_el", "E_mech", "E_dissipated",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """States ``y`` (n, 12) at times ``t`` (n,) under parameters ``params``.
+
+    Every derived quantity is an array over the samples; vectors are in the lab
+    frame unless the name says body.
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    params: SimParameters
+
+    def __len__(self) -> int:
+        return self.t.size
+
+    @cached_property
+    def quaternion(self) -> np.ndarray:
+        """Unit quaternions body → lab, (w, x, y, z), shape (n, 4)."""
+        q = self.y[:, QUAT]
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    @cached_property
+    def rotation(self) -> np.ndarray:
+        """Q = Rᵀ, (n, 3, 3); column α is e_α in the lab frame."""
+        return quaternion_to_matrix(self.quaternion)
+
+    @cached_property
+    def principal_axes(self) -> np.ndarray:
+        """e₁, e₂, e₃ in the lab frame, (n, 3 axes, 3 components)."""
+        return np.swapaxes(self.rotation, 1, 2)
+
+    @cached_property
+    def moments(self) -> np.ndarray:
+        """Central moments M_α (eigenvalues of the gyration tensor), (n, 3)."""
+        if self.params.rigid:
+            return np.broadcast_to(self.params.rest_moments, (len(self), 3)).copy()
+        return self.y[:, SHAPE] ** 2
+
+    @cached_property
+    def dilational_momentum(self) -> np.ndarray:
+        """Π_α = dM_α/dt = 2 r_α v_α, (n, 3)."""
+        if self.params.rigid:
+            return np.zeros((len(self), 3))
+        return 2.0 * self.y[:, SHAPE] * self.y[:, SHAPE_RATE]
+
+    @cached_property
+    def inertia(self) -> np.ndarray:
+        """Principal moments of inertia I_α = 4 (ΣM − M_α), (n, 3)."""
+        return principal_inertia(self.moments)
+
+    @cached_property
+    def angular_momentum_body(self) -> np.ndarray:
+        """s = Qᵀ S, the angular momentum in the principal frame, (n, 3)."""
+        return np.einsum("nji,j->ni", self.rotation, self.params.angular_momentum)
+
+    @cached_property
+    def spin_velocity_body(self) -> np.ndarray:
+        """Ω_p = s / I, the spin velocity I⁻¹S in the principal frame."""
+        return self.angular_momentum_body / self.inertia
+
+    @cached_property
+    def spin_velocity(self) -> np.ndarray:
+        """Ω = I⁻¹ S in the lab frame."""
+        return np.einsum("nij,nj->ni", self.rotation, self.spin_velocity_body)
+
+    @cached_property
+    def _torque_arm_body(self) -> np.ndarray:
+        # Ω_p × s, the principal-frame components of Ω × S
+        return np.cross(self.spin_velocity_body, self.angular_momentum_body)
+
+    @cached_property
+    def _diffusion(self) -> np.ndarray:
+        return np.zeros(3) if self.params.rigid else self.params.d
+
+    @cached_property
+    def angular_velocity_body(self) -> np.ndarray:
+        """ω = Ω_p − d ∘ (Ω_p × s): angular velocity of the body, body frame."""
+        return self.spin_velocity_body - self._diffusion * self._torque_arm_body
+
+    @cached_property
+    def angular_velocity(self) -> np.ndarray:
+        """Angular velocity of the principal frame in the lab frame."""
+        return np.einsum("nij,nj->ni", self.rotation, self.angular_velocity_body)
+
+    @cached_property
+    def rotational_energy(self) -> np.ndarray:
+        """K_rot = ½ Sᵀ I⁻¹ S."""
+        return 0.5 * np.sum(self.angular_momentum_body**2 / self.inertia, axis=1)
+
+    @cached_property
+    def dilational_energy(self) -> np.ndarray:
+        """K_dil = Σ Π_α² / (2 M_α) = 2 Σ v_α² (regular at M_α = 0)."""
+        if self.params.rigid:
+            return np.zeros(len(self))
+        return 2.0 * np.sum(self.y[:, SHAPE_RATE] ** 2, axis=1)
+
+    @cached_property
+    def elastic_energy(self) -> np.ndarray:
+        """V_el = ½ Σ (M_α − M_α^rest)² / Σ_α."""
+        return 0.5 * np.sum((self.moments - self.params.rest_moments) ** 2 / self.params.sigma, axis=1)
+
+    @cached_property
+    def mechanical_energy(self) -> np.ndarray:
+        """E_mech = K_rot + K_dil + V_el."""
+        return self.rotational_energy + self.dilational_energy + self.elastic_energy
+
+    @cached_property
+    def diffusion_dissipation_rate(self) -> np.ndarray:
+        """(Ω×S)ᵀ D (Ω×S), the power lost to orientational diffusion."""
+        return np.sum(self._diffusion * self._torque_arm_body**2, axis=1)
+
+    @cached_property
+    def friction_dissipation_rate(self) -> np.ndarray:
+        """Σ γ_α Π_α² / M_α = 4 Σ γ_α v_α², the power lost to dilational friction."""
+        if self.params.rigid:
+            return np.zeros(len(self))
+        return 4.0 * np.sum(self.params.gamma * self.y[:, SHAPE_RATE] ** 2, axis=1)
+
+    @cached_property
+    def dissipated_energy_split(self) -> np.ndarray:
+        """Energy dissipated since t = 0, integrated along the solution: (n, 2),
+        columns diffusion and friction."""
+        return self.y[:, [E_DIFFUSION, E_FRICTION]].copy()
+
+    @cached_property
+    def dissipated_energy(self) -> np.ndarray:
+        """Total energy dissipated since t = 0 (integrated, not inferred)."""
+        return self.y[:, E_DIFFUSION] + self.y[:, E_FRICTION]
+
+    @cached_property
+    def axis_alignment(self) -> np.ndarray:
+        """e_α · Ŝ, (n, 3): cosines between the principal axes and S."""
+        s_norm = np.linalg.norm(self.params.angular_momentum)
+        return self.angular_momentum_body / s_norm
+
+    @cached_property
+    def precession_angle(self) -> np.ndarray:
+        """Angle between the major axis e₁ (±) and S, in radians."""
+        return np.arccos(np.clip(np.abs(self.axis_alignment[:, 0]), 0.0, 1.0))
+
+    def csv_table(self) -> np.ndarray:
+        """The columns of :data:`CSV_COLUMNS` as one (n, 19) array."""
+        return np.column_stack([
+            self.t, self.quaternion, self.moments, self.dilational_momentum, self.inertia,
+            self.rotational_energy, self.dilational_energy, self.elastic_energy,
+            self.mechanical_energy, self.dissipated_energy,
+        ])
+
+    def write_csv(self, path: str) -> None:
+        """Write :meth:`csv_table` with a header line."""
+        np.savetxt(path, self.csv_table(), delimiter=",", header=",".join(CSV_COLUMNS),
+                   comments="", fmt="%.17g")
+
+    def last(self) -> Trajectory:
+        """The final sample as a one-sample trajectory."""
+        return Trajectory(self.t[-1:], self.y[-1:], self.params)
