@@ -166,13 +166,20 @@ class _Progress:
         sys.stderr.flush()
 
 
+def _number(values: dict[str, Any], key: str, default: float) -> float:
+    value = values.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(key, value, "a finite number > 0")
+    return float(value)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """``quasirigid-sim run``."""
     from .core.run import sample_times, simulate
 
     params, run = build_parameters(args)
-    t_end = args.t_end if args.t_end is not None else float(run.get("t_end", DEFAULT_T_END))
-    dt_out = args.dt_out if args.dt_out is not None else float(run.get("dt_out", DEFAULT_DT_OUT))
+    t_end = args.t_end if args.t_end is not None else _number(run, "t_end", DEFAULT_T_END)
+    dt_out = args.dt_out if args.dt_out is not None else _number(run, "dt_out", DEFAULT_DT_OUT)
     sample_times(t_end, dt_out)  # validate before starting
     progress = _Progress(t_end, enabled=not args.no_progress and sys.stderr.isatty())
     result = simulate(params, t_end, dt_out, progress=progress)

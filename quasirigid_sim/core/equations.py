@@ -32,11 +32,12 @@ E_FRICTION = 11
 
 # Layout of the flat parameter vector handed to compiled code.
 P_D, P_GAMMA, P_SIGMA, P_REST, P_S, P_RIGID, P_MOMENT_LIMIT = 0, 3, 6, 9, 12, 15, 16
-N_PARAMS = 17
+N_PARAMS = 19
 
-# Moments beyond this multiple of the largest rest moment mean the body has no
-# elastic equilibrium at this spin (MODEL.md, hazard 5).
-MOMENT_LIMIT_FACTOR = 1000.0
+# E_mech never increases and V_el ≤ E_mech, so an exact solution keeps
+# |M_α − M_α^rest| ≤ √(2 Σ_α E_mech). Moments past twice that bound mean the
+# numerical solution has run away (MODEL.md, hazard 5).
+MOMENT_BOUND_MARGIN = 2.0
 
 
 def pack_parameters(params: SimParameters) -> np.ndarray:
@@ -48,8 +49,16 @@ def pack_parameters(params: SimParameters) -> np.ndarray:
     p[P_REST:P_REST + 3] = params.rest_moments
     p[P_S:P_S + 3] = params.angular_momentum
     p[P_RIGID] = 1.0 if params.rigid else 0.0
-    p[P_MOMENT_LIMIT] = MOMENT_LIMIT_FACTOR * params.rest_moments.max()
+    p[P_MOMENT_LIMIT:P_MOMENT_LIMIT + 3] = np.inf
     return p
+
+
+def moment_bound(params: SimParameters, y: np.ndarray) -> np.ndarray:
+    """Largest M_α an accurate solution from state ``y`` can reach (per axis)."""
+    from .trajectory import Trajectory
+
+    energy = Trajectory(np.zeros(1), y[None, :], params).mechanical_energy[0]
+    return params.rest_moments + MOMENT_BOUND_MARGIN * np.sqrt(2.0 * params.sigma * energy)
 
 
 def initial_state(params: SimParameters) -> np.ndarray:

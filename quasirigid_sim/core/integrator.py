@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
-from .equations import N_STATE, QUAT, initial_state, pack_parameters, rhs
+from .equations import N_STATE, P_MOMENT_LIMIT, QUAT, initial_state, moment_bound, pack_parameters, rhs
 from .parameters import SimParameters
 
 _N_STAGES = _dop.N_STAGES
@@ -99,14 +99,14 @@ def _advance(y, f, t, h_abs, t_bound, t_stop, p, rtol, atol, sample_t, samples, 
     nsteps = 0
     nfev = 0
     n_samples = sample_t.size
-    limit = p[16]
+    lim0, lim1, lim2 = p[16], p[17], p[18]
     while t < t_stop and i_sample < i_stop:
         if nsteps >= max_steps:
             return STATUS_MAX_STEPS, t, h_abs, i_sample, nsteps, nfev
         step_rejected = False
         while True:
             min_step = 10.0 * np.abs(np.nextafter(t, np.inf) - t)
-            if h_abs < min_step:
+            if not h_abs >= min_step:  # also catches a NaN step
                 return STATUS_STEP_TOO_SMALL, t, h_abs, i_sample, nsteps, nfev
             t_new = t + h_abs
             if t_new > t_bound:
@@ -218,7 +218,7 @@ def _advance(y, f, t, h_abs, t_bound, t_stop, p, rtol, atol, sample_t, samples, 
                 finite = False
         if not finite:
             return STATUS_NONFINITE, t, h_abs, i_sample, nsteps, nfev
-        if max(y[4] * y[4], y[5] * y[5], y[6] * y[6]) > limit:
+        if y[4] * y[4] > lim0 or y[5] * y[5] > lim1 or y[6] * y[6] > lim2:
             return STATUS_MOMENTS_UNBOUNDED, t, h_abs, i_sample, nsteps, nfev
     return STATUS_OK, t, h_abs, i_sample, nsteps, nfev
 
@@ -239,7 +239,7 @@ class Integrator:
     """
 
     #: upper bound on steps in one advance, a guard against a stalled solver
-    max_steps: int = 50_000_000
+    max_steps: int = 1_000_000
 
     def __init__(self, params: SimParameters) -> None:
         self.params = params
@@ -249,9 +249,8 @@ class Integrator:
         """Back to t = 0 and the initial state of the current parameters."""
         self.t = 0.0
         self.y = initial_state(self.params)
-        self._p = pack_parameters(self.params)
         self._f = np.empty(N_STATE)
-        rhs(self.y, self._p, self._f)
+        self._load_parameters()
         self._h_abs = np.nan  # chosen on the first advance
         self.stats = SolverStats()
         self.failure: BlowUpError | None = None
@@ -266,7 +265,11 @@ class Integrator:
             self.params, model=params.model, d=params.d, gamma=params.gamma,
             sigma=params.sigma, rtol=params.rtol, atol=params.atol,
         )
+        self._load_parameters()
+
+    def _load_parameters(self) -> None:
         self._p = pack_parameters(self.params)
+        self._p[P_MOMENT_LIMIT:P_MOMENT_LIMIT + 3] = moment_bound(self.params, self.y)
         rhs(self.y, self._p, self._f)
 
     def advance(self, t_end: float, sample_times: np.ndarray | None = None) -> np.ndarray:

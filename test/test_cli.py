@@ -1,0 +1,117 @@
+"""The ``quasirigid-sim`` command, run as users run it (a subprocess)."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quasirigid_sim import CSV_COLUMNS, load_config, preset_path, simulate
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "quasirigid_sim.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def test_run_writes_the_csv_columns_and_samples(tmp_path):
+    out = tmp_path / "e.csv"
+    proc = cli("run", "--preset", "case_e", "--t-end", 20, "--dt-out", 0.1, "--csv", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "verdict:" in proc.stdout and "flips:" in proc.stdout and "relaxation time:" in proc.stdout
+    with open(out) as fh:
+        header = fh.readline().strip().split(",")
+    assert tuple(header) == CSV_COLUMNS
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data.shape == (201, 19)
+    assert np.allclose(data[:, 0], 0.1 * np.arange(201), atol=1e-12)
+    assert data[-1, 0] == pytest.approx(20.0)
+    params, _, _ = load_config(preset_path("case_e"))
+    traj = simulate(params, 20.0, 0.1).trajectory
+    assert np.allclose(data[:, 1:5], traj.quaternion, atol=1e-15)
+    assert np.allclose(data[:, 17] + data[:, 18], data[0, 17], rtol=1e-8)   # E_mech + E_diss const
+    assert np.allclose(np.linalg.norm(data[:, 1:5], axis=1), 1.0, atol=1e-14)
+
+
+def test_flags_override_the_preset_and_per_axis_values(tmp_path):
+    out = tmp_path / "x.csv"
+    proc = cli("run", "--preset", "case_b", "--model", "dissipative", "--d", 0.1, 0.2, 0.3,
+               "--gamma", 0.05, "--t-end", 5, "--csv", out, "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader(open(out)))
+    assert float(rows[-1]["E_dissipated"]) > 0       # d was really applied (case_b has none)
+
+
+def test_exact_initial_state_is_one_flag_away(tmp_path):
+    out = tmp_path / "x.csv"
+    proc = cli("run", "--preset", "case_a", "--exact-initial-state", "--t-end", 1, "--csv", out)
+    assert proc.returncode == 0, proc.stderr
+    first = np.loadtxt(out, delimiter=",", skiprows=1)[0]
+    assert np.allclose(first[1:5], [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], atol=1e-15)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["run", "--d", "-1"], "'d'"),
+    (["run", "--gamma", "1", "2"], "'gamma'"),
+    (["run", "--sigma", "0"], "'sigma'"),
+    (["run", "--t-end", "-5"], "'t_end'"),
+    (["run", "--dt-out", "0"], "'dt_out'"),
+    (["run", "--initial-rotvec", "1", "2"], "'initial_rotvec'"),
+    (["run", "--preset", "case_z"], "'preset'"),
+    (["run", "--rtol", "0.5"], "'rtol'"),
+    (["run", "--frobnicate"], "unrecognized arguments"),
+    (["run", "--d", "abc"], "invalid float value"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, fragment):
+    proc = cli(*args)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert fragment in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_yaml_with_unknown_key_or_bad_value_is_rejected(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    d: 0.1\n    dee: 0.2\n")
+    proc = cli("run", "--config", bad)
+    assert proc.returncode == 2 and "'dee'" in proc.stderr and "Traceback" not in proc.stderr
+    bad.write_text("/**:\n  ros__parameters:\n    sigma: -0.1\n")
+    proc = cli("run", "--config", bad)
+    assert proc.returncode == 2 and "'sigma'" in proc.stderr and "> 0" in proc.stderr
+    bad.write_text("just a string\n")
+    proc = cli("run", "--config", bad)
+    assert proc.returncode == 2 and "ros__parameters" in proc.stderr
+
+
+def test_presets_carry_an_explicit_tilt_and_load_as_ros_parameter_files():
+    for case in "abcde":
+        params, node, run = load_config(preset_path(f"case_{case}"))
+        assert params.initial_rotvec[2] == pytest.approx(0.01)
+        assert run["t_end"] == 300.0
+        text = Path(preset_path(f"case_{case}")).read_text()
+        assert "/**:" in text and "ros__parameters:" in text
+
+
+def test_paper_writes_figure_and_a_table_that_states_the_claim(tmp_path):
+    proc = cli("paper", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    table = (tmp_path / "cases.md").read_text()
+    assert "claim holds in all five cases" in table
+    rows = list(csv.DictReader(open(tmp_path / "cases.csv")))
+    assert [r["case"] for r in rows] == list("abcde")
+    assert [r["verdict"] for r in rows] == ["flipping"] * 3 + ["relaxed"] * 2
+    png = (tmp_path / "fig2.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 100_000
+
+
+def test_help_lists_the_commands_and_flags():
+    proc = cli("run", "--help")
+    assert proc.returncode == 0
+    for flag in ("--config", "--model", "--d", "--gamma", "--sigma", "--initial-rotvec", "--t-end",
+                 "--dt-out", "--rtol", "--csv", "--exact-initial-state"):
+        assert flag in proc.stdout
