@@ -9,11 +9,16 @@ python=${PYTHON:-python3}
 if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
-"$venv/bin/python" -m pip install --quiet --upgrade pip
+"$venv/bin/python" -m pip install --quiet --upgrade pip 2>/dev/null || true
 reqs=(-r "$here/requirements/core.txt" -r "$here/requirements/test.txt")
 if [ "${QUASIRIGID_NO_ROS_WHEELS:-0}" != 1 ]; then
   reqs+=(-r "$here/requirements/ros-wheels.txt")
 fi
-"$venv/bin/python" -m pip install --quiet "${reqs[@]}"
-"$venv/bin/python" -m pip install --quiet --no-deps -e "$here"
+# (this machine's pip config names local indexes that may be absent: drop that noise)
+quiet_pip() {
+  "$venv/bin/python" -m pip "$@" 2>&1 | { grep -v "is ignored: it is neither" || true; }
+  return "${PIPESTATUS[0]}"
+}
+quiet_pip install --quiet "${reqs[@]}"
+quiet_pip install --quiet --no-deps -e "$here"
 echo "venv ready: $venv"

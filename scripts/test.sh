@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The project's test command (README quick start; .ci/run runs exactly this).
+# Sets up the venv if needed, then ruff and pytest. Extra arguments go to pytest.
+set -euo pipefail
+here=$(cd "$(dirname "$0")/.." && pwd)
+cd "$here"
+[ -x .venv/bin/python ] || bash scripts/setup_venv.sh
+# DDS stays on this machine; the ROS test fixtures also pick a private domain.
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# Logs and rerun's config in a throw-away place, rerun analytics off.
+scratch=$(mktemp -d /tmp/quasirigid-test.XXXXXX)
+export ROS_LOG_DIR="$scratch/ros-log" XDG_CONFIG_HOME="$scratch/config" XDG_DATA_HOME="$scratch/data"
+export RERUN_ANALYTICS=0 RERUN_TELEMETRY_ENABLED=false
+.venv/bin/ruff check .
+.venv/bin/python -m pytest "$@"
