@@ -32,7 +32,7 @@ setup(
     entry_points={
         "console_scripts": [
             "quasirigid-sim = quasirigid_sim.cli:main",
-            "sim_node = quasirigid_sim.node:main",
+            "sim_node = quasirigid_sim.ros.node:main",
             "recorder_node = quasirigid_sim.telemetry.recorder_node:main",
         ],
     },

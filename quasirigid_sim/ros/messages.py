@@ -1,0 +1,213 @@
+"""The node's topic table and the ROS 2 messages of one simulation sample.
+
+Shared by the live node and by the MCAP writers, so a recording from the node
+and one from the offline CLI hold the same topics, types and content.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, PoseStamped, Quaternion, Vector3, Vector3Stamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..core.analysis import Event
+from ..core.trajectory import Trajectory
+
+#: telemetry: reliable, keep the last 10 (a slow subscriber skips, never stalls the sim)
+TELEMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+#: events: reliable and transient-local, so a late subscriber still gets the last 100
+EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /clock: reliable keep-last 1; rclpy's own sim-time subscriber (best effort, depth 1) matches it
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+
+@dataclasses.dataclass(frozen=True)
+class Topic:
+    """One published topic: name relative to the node, message class, QoS."""
+
+    name: str
+    msg_type: type
+    qos: QoSProfile
+    description: str
+
+    @property
+    def type_name(self) -> str:
+        """Type as ``pkg/msg/Type``."""
+        module = self.msg_type.__module__.split(".")[0]
+        return f"{module}/msg/{self.msg_type.__name__}"
+
+
+TOPICS = (
+    Topic("~/orientation", Quaternion, TELEMETRY_QOS, "body→lab rotation, unit quaternion"),
+    Topic("~/pose", PoseStamped, TELEMETRY_QOS, "frame world, same orientation, position 0"),
+    Topic("~/principal_moments", Float64MultiArray, TELEMETRY_QOS, "[M1, M2, M3] central moments"),
+    Topic("~/inertia", Float64MultiArray, TELEMETRY_QOS, "[I1, I2, I3] principal moments of inertia"),
+    Topic("~/energy", Float64MultiArray, TELEMETRY_QOS, "[K_rot, K_dil, V_el, E_mech, E_dissipated]"),
+    Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS, "angular velocity of the body, lab frame"),
+    Topic("~/imu", Imu, TELEMETRY_QOS, "virtual IMU on the body: orientation, body-frame gyro, zero accel"),
+    Topic("~/markers", MarkerArray, TELEMETRY_QOS, "box sized by the moments, e1 e2 e3 and S arrows"),
+    Topic("~/events", String, EVENTS_QOS, "JSON: flip, relaxed, blow_up, reset"),
+    Topic("/clock", Clock, CLOCK_QOS, "simulation time"),
+)
+TOPIC_BY_NAME = {t.name: t for t in TOPICS}
+
+ENERGY_LABELS = ("K_rot", "K_dil", "V_el", "E_mech", "E_dissipated")
+MOMENT_LABELS = ("M1", "M2", "M3")
+INERTIA_LABELS = ("I1", "I2", "I3")
+AXIS_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.75, 0.1, 1.0), (0.15, 0.35, 0.95, 1.0))
+# An exact simulation: variances at the integrator's accuracy, not 0 (= "unknown").
+IMU_VARIANCE = 1e-12
+
+
+def stamp(t: float) -> Time:
+    """Simulation time in seconds as builtin_interfaces/Time."""
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(t: float) -> int:
+    """Simulation time in integer nanoseconds (MCAP log/publish time)."""
+    return int(round(t * 1e9))
+
+
+def _labelled(values, labels: tuple[str, ...], name: str) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=f"{name}: " + ",".join(labels), size=len(labels),
+                                          stride=len(labels))]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def _arrow(ident: int, direction, length: float, rgba, frame: str, t: float) -> Marker:
+    m = Marker()
+    m.header.frame_id = frame
+    m.header.stamp = stamp(t)
+    m.ns = "quasirigid_sim"
+    m.id = ident
+    m.type = Marker.ARROW
+    m.action = Marker.ADD
+    m.points = [Point(), Point(x=float(direction[0] * length), y=float(direction[1] * length),
+                               z=float(direction[2] * length))]
+    m.scale = Vector3(x=0.04, y=0.08, z=0.1)   # shaft and head diameters, head length
+    m.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def box_sides(moments: np.ndarray, mass: float) -> np.ndarray:
+    """Sides a_α = √(12 M_α / m) of the box with the given central moments."""
+    return np.sqrt(12.0 * np.asarray(moments) / mass)
+
+
+@dataclasses.dataclass
+class Sample:
+    """Everything published for one simulation time, as plain numbers."""
+
+    t: float
+    quaternion: np.ndarray
+    moments: np.ndarray
+    inertia: np.ndarray
+    energies: np.ndarray
+    angular_velocity: np.ndarray
+    angular_velocity_body: np.ndarray
+    principal_axes: np.ndarray
+    angular_momentum: np.ndarray
+    mass: float
+
+    @classmethod
+    def from_trajectory(cls, traj: Trajectory, i: int) -> Sample:
+        """Sample ``i`` of a trajectory."""
+        return cls(
+            t=float(traj.t[i]),
+            quaternion=traj.quaternion[i],
+            moments=traj.moments[i],
+            inertia=traj.inertia[i],
+            energies=np.array([traj.rotational_energy[i], traj.dilational_energy[i],
+                               traj.elastic_energy[i], traj.mechanical_energy[i],
+                               traj.dissipated_energy[i]]),
+            angular_velocity=traj.angular_velocity[i],
+            angular_velocity_body=traj.angular_velocity_body[i],
+            principal_axes=traj.principal_axes[i],
+            angular_momentum=traj.params.angular_momentum,
+            mass=traj.params.mass,
+        )
+
+    def is_finite(self) -> bool:
+        """False if any published number would be NaN or infinite."""
+        return all(bool(np.all(np.isfinite(a))) for a in (
+            self.quaternion, self.moments, self.inertia, self.energies, self.angular_velocity,
+            self.angular_velocity_body, self.principal_axes)) and math.isfinite(self.t)
+
+
+def build_messages(sample: Sample, frame_id: str = "world", body_frame_id: str = "body") -> dict[str, object]:
+    """The message of every telemetry topic (not events) for one sample."""
+    t = sample.t
+    w, x, y, z = (float(v) for v in sample.quaternion)
+    orientation = Quaternion(x=x, y=y, z=z, w=w)
+    pose = PoseStamped()
+    pose.header.frame_id = frame_id
+    pose.header.stamp = stamp(t)
+    pose.pose.orientation = orientation
+    omega = Vector3Stamped()
+    omega.header.frame_id = frame_id
+    omega.header.stamp = stamp(t)
+    omega.vector = Vector3(x=float(sample.angular_velocity[0]), y=float(sample.angular_velocity[1]),
+                           z=float(sample.angular_velocity[2]))
+    imu = Imu()
+    imu.header.frame_id = body_frame_id
+    imu.header.stamp = stamp(t)
+    imu.orientation = orientation
+    gyro = sample.angular_velocity_body
+    imu.angular_velocity = Vector3(x=float(gyro[0]), y=float(gyro[1]), z=float(gyro[2]))
+    diagonal = [IMU_VARIANCE, 0.0, 0.0, 0.0, IMU_VARIANCE, 0.0, 0.0, 0.0, IMU_VARIANCE]
+    imu.orientation_covariance = diagonal
+    imu.angular_velocity_covariance = diagonal
+    imu.linear_acceleration_covariance = diagonal  # free fall: exactly zero acceleration
+    markers = MarkerArray()
+    box = Marker()
+    box.header.frame_id = frame_id
+    box.header.stamp = stamp(t)
+    box.ns = "quasirigid_sim"
+    box.id = 0
+    box.type = Marker.CUBE
+    box.action = Marker.ADD
+    box.pose.orientation = orientation
+    sides = box_sides(sample.moments, sample.mass)
+    box.scale = Vector3(x=float(sides[0]), y=float(sides[1]), z=float(sides[2]))
+    box.color = ColorRGBA(r=0.8, g=0.8, b=0.8, a=0.6)
+    markers.markers.append(box)
+    for a in range(3):
+        markers.markers.append(_arrow(1 + a, sample.principal_axes[a], 1.5, AXIS_RGBA[a], frame_id, t))
+    s_hat = sample.angular_momentum / np.linalg.norm(sample.angular_momentum)
+    markers.markers.append(_arrow(4, s_hat, 2.0, (1.0, 0.8, 0.0, 1.0), frame_id, t))
+    return {
+        "~/orientation": orientation,
+        "~/pose": pose,
+        "~/principal_moments": _labelled(sample.moments, MOMENT_LABELS, "principal_moments"),
+        "~/inertia": _labelled(sample.inertia, INERTIA_LABELS, "inertia"),
+        "~/energy": _labelled(sample.energies, ENERGY_LABELS, "energy"),
+        "~/angular_velocity": omega,
+        "~/imu": imu,
+        "~/markers": markers,
+        "/clock": Clock(clock=stamp(t)),
+    }
+
+
+def event_message(event: Event) -> String:
+    """``~/events`` message: one JSON object."""
+    return String(data=json.dumps(event.as_dict()))

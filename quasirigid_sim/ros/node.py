@@ -1,0 +1,194 @@
+"""``sim_node``: the live simulation on ROS 2 topics (a thin adapter over the core).
+
+A wall-clock timer at ``publish_rate`` Hz advances the core by
+``real_time_factor / publish_rate`` of simulation time per tick and publishes
+the topic table of :mod:`quasirigid_sim.ros.messages`; simulation time drives
+every stamp and ``/clock``. ``real_time_factor = 0`` runs as fast as possible
+(steps of 1 / publish_rate, the timer callback yielding to the executor every
+tick so parameters and services stay responsive).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import SetParametersResult
+from std_srvs.srv import SetBool, Trigger
+
+from ..core.analysis import Event, EventDetector
+from ..core.integrator import BlowUpError, Integrator
+from ..core.parameters import ParameterError, SimParameters
+from ..core.trajectory import Trajectory
+from . import messages
+from .parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
+
+NODE_NAME = "quasirigid_sim"
+# parameters that the integrator takes on the very next step
+RUNTIME_MODEL_KEYS = ("d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes")
+
+
+class SimNode(Node):
+    """The simulation node; see the module docstring and the README tables."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for decl in DECLARATIONS:
+            self.declare_parameter(decl.name, decl.default, decl.descriptor())
+        self._values = {d.name: check_type(d, self.get_parameter(d.name)) for d in DECLARATIONS}
+        self._params = validate_values(self._values)       # ParameterError → main() exits 2
+        self._rate = float(self._values["publish_rate"])
+        self._frame_id = str(self._values["frame_id"])
+        self._real_time_factor = float(self._values["real_time_factor"])
+        self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
+                            for t in messages.TOPICS}
+        self.sinks: list[Any] = []   # telemetry writers: write(topic_name, msg, t)
+        self._integrator = Integrator(self._params)
+        self._detector = EventDetector()
+        self._paused = False
+        self._failed: BlowUpError | None = None
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(SetBool, "~/pause", self._on_pause)
+        self._timer = self.create_timer(1.0 / self._rate, self._tick)
+        self.get_logger().info(
+            f"simulating {self._params.model} model, d = {self._params.d.tolist()}, "
+            f"gamma = {self._params.gamma.tolist()}, sigma = {self._params.sigma.tolist()} "
+            f"at {self._rate:g} Hz, real_time_factor {self._real_time_factor:g}")
+        self._publish_state()
+
+    # --- parameters ------------------------------------------------------
+    def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        candidate = dict(self._values)
+        try:
+            for p in params:
+                decl = DECLARATION_BY_NAME.get(p.name)
+                if decl is None:
+                    raise ParameterError(p.name, p.value, "a declared parameter of " + NODE_NAME)
+                candidate[p.name] = check_type(decl, p)
+            validate_values(candidate)
+        except ParameterError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        for p in params:
+            self._values[p.name] = check_type(DECLARATION_BY_NAME[p.name], p)
+        names = {p.name for p in params}
+        if "real_time_factor" in names:
+            self._real_time_factor = float(self._values["real_time_factor"])
+        if names & set(RUNTIME_MODEL_KEYS):
+            self._integrator.set_parameters(validate_values(self._values))
+            self._params = self._integrator.params
+        pending = [n for n in names if DECLARATION_BY_NAME[n].applies != RUNTIME]
+        if pending:
+            self.get_logger().info(f"{', '.join(sorted(pending))} will apply at the next ~/reset")
+
+    # --- services --------------------------------------------------------
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._params = validate_values(self._values)
+        self._integrator = Integrator(self._params)
+        self._detector.reset()
+        self._failed = None
+        self._publish_event(Event("reset", 0.0))
+        self._publish_state()
+        response.success = True
+        response.message = f"reset to t = 0 ({self._params.model}, d = {self._params.d.tolist()})"
+        return response
+
+    def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self._paused = bool(request.data)
+        response.success = True
+        response.message = f"{'paused' if self._paused else 'running'} at t = {self._integrator.t:.6g}"
+        return response
+
+    # --- stepping --------------------------------------------------------
+    @property
+    def sim_time(self) -> float:
+        """Current simulation time."""
+        return self._integrator.t
+
+    def _tick(self) -> None:
+        if self._paused or self._failed is not None:
+            return
+        if self._real_time_factor > 0:
+            self._step(self._real_time_factor / self._rate)
+            return
+        deadline = time.monotonic() + 0.8 / self._rate
+        while time.monotonic() < deadline and self._failed is None:
+            self._step(1.0 / self._rate)
+
+    def _step(self, dt: float) -> None:
+        try:
+            self._integrator.advance(self._integrator.t + dt)
+        except BlowUpError as err:
+            self._blow_up(err.reason, err.t)
+            return
+        self._publish_state()
+
+    def _blow_up(self, reason: str, t: float) -> None:
+        self._failed = BlowUpError(reason, t)
+        self.get_logger().error(f"simulation blew up at t = {t:.6g}: {reason}; stopped "
+                                "publishing (call ~/reset to start again)")
+        self._publish_event(Event("blow_up", t, reason=reason))
+
+    def _publish_state(self) -> None:
+        integ = self._integrator
+        traj = Trajectory(np.array([integ.t]), integ.y[None, :], integ.params)
+        sample = messages.Sample.from_trajectory(traj, 0)
+        if not sample.is_finite():
+            self._blow_up("a published quantity became non-finite", integ.t)
+            return
+        for name, msg in messages.build_messages(sample, self._frame_id).items():
+            self._publish(name, msg, sample.t)
+        for event in self._detector.update(sample.t, float(traj.axis_alignment[0, 1]),
+                                           float(traj.precession_angle[0])):
+            self._publish_event(event)
+
+    def _publish_event(self, event: Event) -> None:
+        if event.kind in ("flip", "relaxed"):
+            self.get_logger().info(f"{event.kind} at t = {event.t:.3f}")
+        self._publish("~/events", messages.event_message(event), self._integrator.t)
+
+    def _publish(self, name: str, msg: Any, t: float) -> None:
+        self._topic_publishers[name].publish(msg)
+        for sink in self.sinks:
+            sink.write(name, msg, t)
+
+    def close(self) -> None:
+        """Flush and close the telemetry writers."""
+        for sink in self.sinks:
+            sink.close()
+        self.sinks.clear()
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run quasirigid_sim sim_node [--ros-args ...]``; exit 0 on Ctrl-C / SIGTERM."""
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as err:
+        print(f"sim_node: error: {err}", file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,162 @@
+"""ROS parameters of ``sim_node``: declarations, descriptors and validation.
+
+Every parameter is validated by the core's own rules (one source of truth)
+plus the ROS-side type rules: a double parameter takes a double (send 3.0,
+not 3), a list parameter a list of doubles. The reasons name the parameter
+and its allowed range.
+
+When a value takes effect (also in each descriptor's text):
+
+* ``runtime``   on the very next integration step, no restart: d, gamma,
+  sigma, their per-axis forms, real_time_factor
+* ``reset``     at the next ``~/reset`` (the node keeps running with the
+  old value until then): model, the body, S, Λ(0), tolerances
+* ``read-only`` fixed at start-up: publish_rate, frame_id, record_mcap, rerun
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rclpy.parameter import Parameter
+
+from ..core.parameters import ParameterError, SimParameters
+
+RUNTIME, RESET, READ_ONLY = "runtime", "reset", "read-only"
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeParameter:
+    """Declaration of one ROS parameter of the node."""
+
+    name: str
+    default: Any                    # None: declared but not set
+    kind: str                       # "double", "double[3]", "string"
+    applies: str                    # RUNTIME, RESET or READ_ONLY
+    description: str
+    low: float | None = None
+    high: float | None = None
+    optional: bool = False          # may be unset / [] (per-axis forms, box_sides)
+
+    def descriptor(self) -> ParameterDescriptor:
+        """Descriptor with description, range and read-only flag.
+
+        Numbers are dynamically typed so that a wrong type reaches the node's
+        own check, whose reason names the parameter and its range.
+        """
+        text = f"{self.description} [{self.kind}; takes effect: {self.applies}]"
+        d = ParameterDescriptor(name=self.name, description=text,
+                                read_only=self.applies == READ_ONLY,
+                                dynamic_typing=self.kind != "string")
+        if self.kind == "double" and self.low is not None and self.high is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=self.low, to_value=self.high, step=0.0)]
+        if self.kind == "string":
+            d.type = ParameterType.PARAMETER_STRING
+        if self.low is not None:
+            d.additional_constraints = f"allowed: {self.allowed()}"
+        return d
+
+    def allowed(self) -> str:
+        """The allowed values as text."""
+        if self.kind == "string":
+            return "a string"
+        lo = "" if self.low is None else f"{self.low:g}"
+        hi = "" if self.high is None else f"{self.high:g}"
+        rng = f" in [{lo}, {hi}]" if lo or hi else ""
+        if self.kind == "double":
+            return f"a double{rng}"
+        extra = " (or [] for not set)" if self.optional else ""
+        return f"3 doubles{rng}{extra}"
+
+
+PI_HALF = math.pi / 2
+DECLARATIONS = (
+    NodeParameter("model", "dissipative", "string", RESET,
+                  "dissipative Euler equations or 'euler' (rigid limit: M fixed, d, gamma, sigma unused)"),
+    NodeParameter("d", 0.1, "double", RUNTIME, "orientational diffusion d (isotropic)", 0.0, 100.0),
+    NodeParameter("gamma", 0.05, "double", RUNTIME, "dilational friction gamma (isotropic)", 0.0, 100.0),
+    NodeParameter("sigma", 0.1, "double", RUNTIME,
+                  "equilibrium covariance Sigma of the moments (inverse elastic constant, isotropic)",
+                  1e-9, 100.0),
+    NodeParameter("d_axes", None, "double[3]", RUNTIME,
+                  "d per principal axis; while set it overrides 'd'; set [] to go back to 'd'",
+                  0.0, 100.0, optional=True),
+    NodeParameter("gamma_axes", None, "double[3]", RUNTIME,
+                  "gamma per principal axis; while set it overrides 'gamma'; [] to go back",
+                  0.0, 100.0, optional=True),
+    NodeParameter("sigma_axes", None, "double[3]", RUNTIME,
+                  "sigma per principal axis; while set it overrides 'sigma'; [] to go back",
+                  1e-9, 100.0, optional=True),
+    NodeParameter("rest_moments", [0.0625, 0.25, 1.0], "double[3]", RESET,
+                  "rest central moments M_rest (eigenvalues of the gyration tensor)", 0.0, None),
+    NodeParameter("box_sides", None, "double[3]", RESET,
+                  "rest body as a box with these sides (M = m a^2/12); overrides rest_moments while set",
+                  0.0, None, optional=True),
+    NodeParameter("mass", 1.0, "double", RESET, "body mass m (box sides, marker size)", 0.0, 1e9),
+    NodeParameter("angular_momentum", [0.0, 0.0, 4.25], "double[3]", RESET,
+                  "angular momentum S, lab frame, not all zero"),
+    NodeParameter("initial_rotvec", [PI_HALF, 0.0, 0.01], "double[3]", RESET,
+                  "initial rotation vector Lambda(0), body to lab; the source's exact state is "
+                  "[1.5707963267948966, 0.0, 0.0] (unstable: e2 exactly on S)"),
+    NodeParameter("rtol", 1e-10, "double", RESET, "integrator relative tolerance", 1e-14, 1e-3),
+    NodeParameter("atol", 1e-12, "double", RESET, "integrator absolute tolerance", 1e-300, 1e-3),
+    NodeParameter("publish_rate", 100.0, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
+                  0.1, 1000.0),
+    NodeParameter("real_time_factor", 1.0, "double", RUNTIME,
+                  "simulation time per wall time; 0 = as fast as possible", 0.0, 10000.0),
+    NodeParameter("frame_id", "world", "string", READ_ONLY, "lab frame of pose, markers, angular velocity"),
+    NodeParameter("record_mcap", "", "string", READ_ONLY,
+                  "if not empty: write every published message to this MCAP file"),
+    NodeParameter("rerun", "off", "string", READ_ONLY,
+                  "rerun logging: off | save:PATH.rrd | connect:ADDRESS (default 127.0.0.1)"),
+)
+DECLARATION_BY_NAME = {p.name: p for p in DECLARATIONS}
+MODEL_KEYS = tuple(p.name for p in DECLARATIONS if p.name in SimParameters.KEYS)
+
+
+def _type_error(decl: NodeParameter, value: Any) -> ParameterError:
+    return ParameterError(decl.name, value, decl.allowed() + " (send 3.0, not 3)"
+                          if decl.kind == "double" else decl.allowed())
+
+
+def check_type(decl: NodeParameter, param: Parameter) -> Any:
+    """The parameter's value if its ROS type fits the declaration, else ParameterError."""
+    t = param.type_
+    if decl.kind == "string":
+        if t != Parameter.Type.STRING:
+            raise _type_error(decl, param.value)
+        return param.value
+    if decl.kind == "double":
+        if t != Parameter.Type.DOUBLE:
+            raise _type_error(decl, param.value)
+        x = param.value
+        if not math.isfinite(x) or (decl.low is not None and x < decl.low) or (
+                decl.high is not None and x > decl.high):
+            raise ParameterError(decl.name, x, decl.allowed())
+        return x
+    # double[3]
+    if decl.optional and (t == Parameter.Type.NOT_SET or (
+            t in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.BYTE_ARRAY, Parameter.Type.INTEGER_ARRAY,
+                  Parameter.Type.STRING_ARRAY, Parameter.Type.BOOL_ARRAY) and len(param.value) == 0)):
+        return None
+    if t != Parameter.Type.DOUBLE_ARRAY or len(param.value) != 3:
+        raise _type_error(decl, param.value)
+    values = [float(v) for v in param.value]
+    for v in values:
+        if not math.isfinite(v) or (decl.low is not None and v < decl.low) or (
+                decl.high is not None and v > decl.high):
+            raise ParameterError(decl.name, values, decl.allowed())
+    return values
+
+
+def model_mapping(values: dict[str, Any]) -> dict[str, Any]:
+    """The core's parameter mapping from node parameter values (unset ones dropped)."""
+    return {k: values[k] for k in MODEL_KEYS if values.get(k) is not None}
+
+
+def validate_values(values: dict[str, Any]) -> SimParameters:
+    """Validate a complete set of node parameter values with the core's rules."""
+    return SimParameters.from_mapping(model_mapping(values))
