@@ -31,3 +31,60 @@ def case_params():
         return SimParameters(initial_rotvec=np.array(TILTED), **{**base, **extra})
 
     return make
+
+
+@pytest.fixture(scope="session")
+def ros_domain(tmp_path_factory):
+    """A private DDS domain on localhost; refuses to run ROS otherwise."""
+    import os
+
+    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        pytest.fail("refusing to start ROS: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST is not set "
+                    "(run the tests with scripts/test.sh)", pytrace=False)
+    domain = os.environ.get("QUASIRIGID_TEST_DOMAIN") or str(30 + os.getpid() % 60)
+    os.environ["ROS_DOMAIN_ID"] = domain
+    os.environ.setdefault("ROS_LOG_DIR", str(tmp_path_factory.mktemp("ros-log")))
+    return int(domain)
+
+
+@pytest.fixture(scope="session")
+def ros_context(ros_domain):
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def probe(ros_context):
+    """A node in the test process, with its own executor."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node("test_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    node.executor_for_test = executor
+    yield node
+    executor.remove_node(node)
+    node.destroy_node()
+
+
+@pytest.fixture
+def start_node(ros_domain, tmp_path):
+    """Start sim_node (or another executable) as a subprocess; stopped at teardown."""
+    from ros_support import NodeProcess, node_command
+
+    started = []
+
+    def start(params=None, executable="sim_node", params_file=None):
+        proc = NodeProcess(node_command(executable, params, params_file),
+                           tmp_path / f"{executable}-{len(started)}.log")
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.stop()

@@ -93,10 +93,9 @@ def _labelled(values, labels: tuple[str, ...], name: str) -> Float64MultiArray:
     return msg
 
 
-def _arrow(ident: int, direction, length: float, rgba, frame: str, t: float) -> Marker:
+def _arrow(ident: int, direction, length: float, rgba, frame: str) -> Marker:
     m = Marker()
     m.header.frame_id = frame
-    m.header.stamp = stamp(t)
     m.ns = "quasirigid_sim"
     m.id = ident
     m.type = Marker.ARROW
@@ -154,58 +153,67 @@ class Sample:
             self.angular_velocity_body, self.principal_axes)) and math.isfinite(self.t)
 
 
-def build_messages(sample: Sample, frame_id: str = "world", body_frame_id: str = "body") -> dict[str, object]:
-    """The message of every telemetry topic (not events) for one sample."""
-    t = sample.t
-    w, x, y, z = (float(v) for v in sample.quaternion)
-    orientation = Quaternion(x=x, y=y, z=z, w=w)
-    pose = PoseStamped()
-    pose.header.frame_id = frame_id
-    pose.header.stamp = stamp(t)
-    pose.pose.orientation = orientation
-    omega = Vector3Stamped()
-    omega.header.frame_id = frame_id
-    omega.header.stamp = stamp(t)
-    omega.vector = Vector3(x=float(sample.angular_velocity[0]), y=float(sample.angular_velocity[1]),
-                           z=float(sample.angular_velocity[2]))
-    imu = Imu()
-    imu.header.frame_id = body_frame_id
-    imu.header.stamp = stamp(t)
-    imu.orientation = orientation
-    gyro = sample.angular_velocity_body
-    imu.angular_velocity = Vector3(x=float(gyro[0]), y=float(gyro[1]), z=float(gyro[2]))
-    diagonal = [IMU_VARIANCE, 0.0, 0.0, 0.0, IMU_VARIANCE, 0.0, 0.0, 0.0, IMU_VARIANCE]
-    imu.orientation_covariance = diagonal
-    imu.angular_velocity_covariance = diagonal
-    imu.linear_acceleration_covariance = diagonal  # free fall: exactly zero acceleration
-    markers = MarkerArray()
-    box = Marker()
-    box.header.frame_id = frame_id
-    box.header.stamp = stamp(t)
-    box.ns = "quasirigid_sim"
-    box.id = 0
-    box.type = Marker.CUBE
-    box.action = Marker.ADD
-    box.pose.orientation = orientation
-    sides = box_sides(sample.moments, sample.mass)
-    box.scale = Vector3(x=float(sides[0]), y=float(sides[1]), z=float(sides[2]))
-    box.color = ColorRGBA(r=0.8, g=0.8, b=0.8, a=0.6)
-    markers.markers.append(box)
-    for a in range(3):
-        markers.markers.append(_arrow(1 + a, sample.principal_axes[a], 1.5, AXIS_RGBA[a], frame_id, t))
-    s_hat = sample.angular_momentum / np.linalg.norm(sample.angular_momentum)
-    markers.markers.append(_arrow(4, s_hat, 2.0, (1.0, 0.8, 0.0, 1.0), frame_id, t))
-    return {
-        "~/orientation": orientation,
-        "~/pose": pose,
-        "~/principal_moments": _labelled(sample.moments, MOMENT_LABELS, "principal_moments"),
-        "~/inertia": _labelled(sample.inertia, INERTIA_LABELS, "inertia"),
-        "~/energy": _labelled(sample.energies, ENERGY_LABELS, "energy"),
-        "~/angular_velocity": omega,
-        "~/imu": imu,
-        "~/markers": markers,
-        "/clock": Clock(clock=stamp(t)),
-    }
+class MessageBuilder:
+    """Builds the telemetry messages of a sample, reusing message objects.
+
+    Each call updates the same message instances in place (publishers and
+    the MCAP writer serialize at once), which keeps the 100 Hz loop cheap.
+    """
+
+    def __init__(self, frame_id: str = "world", body_frame_id: str = "body") -> None:
+        self.frame_id = frame_id
+        self.pose = PoseStamped()
+        self.pose.header.frame_id = frame_id
+        self.omega = Vector3Stamped()
+        self.omega.header.frame_id = frame_id
+        self.imu = Imu()
+        self.imu.header.frame_id = body_frame_id
+        diagonal = [IMU_VARIANCE, 0.0, 0.0, 0.0, IMU_VARIANCE, 0.0, 0.0, 0.0, IMU_VARIANCE]
+        self.imu.orientation_covariance = diagonal
+        self.imu.angular_velocity_covariance = diagonal
+        self.imu.linear_acceleration_covariance = diagonal  # free fall: exactly zero acceleration
+        box = Marker(ns="quasirigid_sim", id=0, type=Marker.CUBE, action=Marker.ADD)
+        box.header.frame_id = frame_id
+        box.color = ColorRGBA(r=0.8, g=0.8, b=0.8, a=0.6)
+        arrows = [_arrow(1 + a, (1.0, 0.0, 0.0), 1.5, AXIS_RGBA[a], frame_id) for a in range(3)]
+        arrows.append(_arrow(4, (0.0, 0.0, 1.0), 2.0, (1.0, 0.8, 0.0, 1.0), frame_id))
+        self.markers = MarkerArray(markers=[box, *arrows])
+
+    def build(self, sample: Sample) -> dict[str, object]:
+        """The message of every telemetry topic (not events) for one sample."""
+        now = stamp(sample.t)
+        w, x, y, z = (float(v) for v in sample.quaternion)
+        orientation = Quaternion(x=x, y=y, z=z, w=w)
+        self.pose.header.stamp = now
+        self.pose.pose.orientation = orientation
+        self.omega.header.stamp = now
+        ox, oy, oz = (float(v) for v in sample.angular_velocity)
+        self.omega.vector = Vector3(x=ox, y=oy, z=oz)
+        self.imu.header.stamp = now
+        self.imu.orientation = orientation
+        gx, gy, gz = (float(v) for v in sample.angular_velocity_body)
+        self.imu.angular_velocity = Vector3(x=gx, y=gy, z=gz)
+        box, *arrows = self.markers.markers
+        for marker in self.markers.markers:
+            marker.header.stamp = now
+        box.pose.orientation = orientation
+        sx, sy, sz = (float(v) for v in box_sides(sample.moments, sample.mass))
+        box.scale = Vector3(x=sx, y=sy, z=sz)
+        directions = [*sample.principal_axes, sample.angular_momentum / np.linalg.norm(sample.angular_momentum)]
+        for marker, direction, length in zip(arrows, directions, (1.5, 1.5, 1.5, 2.0), strict=True):
+            marker.points[1] = Point(x=float(direction[0] * length), y=float(direction[1] * length),
+                                     z=float(direction[2] * length))
+        return {
+            "~/orientation": orientation,
+            "~/pose": self.pose,
+            "~/principal_moments": _labelled(sample.moments, MOMENT_LABELS, "principal_moments"),
+            "~/inertia": _labelled(sample.inertia, INERTIA_LABELS, "inertia"),
+            "~/energy": _labelled(sample.energies, ENERGY_LABELS, "energy"),
+            "~/angular_velocity": self.omega,
+            "~/imu": self.imu,
+            "~/markers": self.markers,
+            "/clock": Clock(clock=now),
+        }
 
 
 def event_message(event: Event) -> String:

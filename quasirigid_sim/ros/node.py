@@ -4,18 +4,26 @@ A wall-clock timer at ``publish_rate`` Hz advances the core by
 ``real_time_factor / publish_rate`` of simulation time per tick and publishes
 the topic table of :mod:`quasirigid_sim.ros.messages`; simulation time drives
 every stamp and ``/clock``. ``real_time_factor = 0`` runs as fast as possible
-(steps of 1 / publish_rate, the timer callback yielding to the executor every
-tick so parameters and services stay responsive).
+(steps of 1 / publish_rate, back to back).
+
+The timer is a thread of its own on absolute deadlines rather than an rclpy
+timer: rclpy's executor rebuilds its wait set on every wake-up, which at
+100 Hz cost more CPU than the simulation and gave 4–5 ms p99 jitter. The
+executor (main thread) serves parameters and services; a lock keeps the two
+from touching the integrator at once.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from typing import Any
 
 import numpy as np
 import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -29,6 +37,7 @@ from ..core.trajectory import Trajectory
 from . import messages
 from .parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
 
+RCLError = _rclpy.RCLError
 NODE_NAME = "quasirigid_sim"
 # parameters that the integrator takes on the very next step
 RUNTIME_MODEL_KEYS = ("d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes")
@@ -49,6 +58,7 @@ class SimNode(Node):
         self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
                             for t in messages.TOPICS}
         self.sinks: list[Any] = []   # telemetry writers: write(topic_name, msg, t)
+        self._builder = messages.MessageBuilder(self._frame_id)
         self._integrator = Integrator(self._params)
         self._detector = EventDetector()
         self._paused = False
@@ -57,12 +67,15 @@ class SimNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/pause", self._on_pause)
-        self._timer = self.create_timer(1.0 / self._rate, self._tick)
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
         self.get_logger().info(
             f"simulating {self._params.model} model, d = {self._params.d.tolist()}, "
             f"gamma = {self._params.gamma.tolist()}, sigma = {self._params.sigma.tolist()} "
             f"at {self._rate:g} Hz, real_time_factor {self._real_time_factor:g}")
         self._publish_state()
+        self._thread = threading.Thread(target=self._run, name="sim_loop", daemon=True)
+        self._thread.start()
 
     # --- parameters ------------------------------------------------------
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
@@ -79,6 +92,10 @@ class SimNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
+        with self._lock:
+            self._apply_locked(params)
+
+    def _apply_locked(self, params: list[Parameter]) -> None:
         for p in params:
             self._values[p.name] = check_type(DECLARATION_BY_NAME[p.name], p)
         names = {p.name for p in params}
@@ -93,6 +110,10 @@ class SimNode(Node):
 
     # --- services --------------------------------------------------------
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            return self._reset_locked(response)
+
+    def _reset_locked(self, response: Trigger.Response) -> Trigger.Response:
         self._params = validate_values(self._values)
         self._integrator = Integrator(self._params)
         self._detector.reset()
@@ -104,7 +125,8 @@ class SimNode(Node):
         return response
 
     def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
-        self._paused = bool(request.data)
+        with self._lock:
+            self._paused = bool(request.data)
         response.success = True
         response.message = f"{'paused' if self._paused else 'running'} at t = {self._integrator.t:.6g}"
         return response
@@ -115,15 +137,33 @@ class SimNode(Node):
         """Current simulation time."""
         return self._integrator.t
 
+    def _run(self) -> None:
+        period = 1.0 / self._rate
+        deadline = time.perf_counter()
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self._tick()
+            except RCLError:
+                if self.context.ok():
+                    raise
+                return  # shut down in the middle of a publish
+            if self._real_time_factor == 0 and not self._paused and self._failed is None:
+                deadline = time.perf_counter()
+                time.sleep(0)  # as fast as possible, but let the executor thread in
+                continue
+            deadline += period
+            delay = deadline - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                deadline = time.perf_counter()  # overran: no burst of catch-up ticks
+
     def _tick(self) -> None:
-        if self._paused or self._failed is not None:
-            return
-        if self._real_time_factor > 0:
-            self._step(self._real_time_factor / self._rate)
-            return
-        deadline = time.monotonic() + 0.8 / self._rate
-        while time.monotonic() < deadline and self._failed is None:
-            self._step(1.0 / self._rate)
+        with self._lock:
+            if self._paused or self._failed is not None:
+                return
+            dt = self._real_time_factor / self._rate if self._real_time_factor > 0 else 1.0 / self._rate
+            self._step(dt)
 
     def _step(self, dt: float) -> None:
         try:
@@ -146,7 +186,7 @@ class SimNode(Node):
         if not sample.is_finite():
             self._blow_up("a published quantity became non-finite", integ.t)
             return
-        for name, msg in messages.build_messages(sample, self._frame_id).items():
+        for name, msg in self._builder.build(sample).items():
             self._publish(name, msg, sample.t)
         for event in self._detector.update(sample.t, float(traj.axis_alignment[0, 1]),
                                            float(traj.precession_angle[0])):
@@ -163,7 +203,10 @@ class SimNode(Node):
             sink.write(name, msg, t)
 
     def close(self) -> None:
-        """Flush and close the telemetry writers."""
+        """Stop stepping, then flush and close the telemetry writers."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
         for sink in self.sinks:
             sink.close()
         self.sinks.clear()
@@ -179,7 +222,11 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ParameterError as err:
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # SIGTERM/SIGINT shut the context down in the middle of a publish: a clean stop
+    except (ParameterError, ParameterException) as err:
         print(f"sim_node: error: {err}", file=sys.stderr)
         status = 2
     finally:

@@ -1,0 +1,305 @@
+"""sim_node over real DDS: a subprocess publishes, the test process subscribes."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from ros_support import spin_until
+
+from quasirigid_sim import SimParameters, quaternion_to_matrix, simulate
+
+pytestmark = pytest.mark.ros
+
+NS = "/quasirigid_sim/"
+
+
+def msg_types():
+    from geometry_msgs.msg import PoseStamped, Quaternion, Vector3Stamped
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Float64MultiArray, String
+    from visualization_msgs.msg import MarkerArray
+
+    return {
+        NS + "orientation": Quaternion, NS + "pose": PoseStamped,
+        NS + "principal_moments": Float64MultiArray, NS + "inertia": Float64MultiArray,
+        NS + "energy": Float64MultiArray, NS + "angular_velocity": Vector3Stamped,
+        NS + "imu": Imu, NS + "markers": MarkerArray, NS + "events": String, "/clock": Clock,
+    }
+
+
+class Collector:
+    """Subscribes the probe to topics; keeps (wall time, message) per topic."""
+
+    def __init__(self, probe, topics=None):
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        self.probe = probe
+        self.messages: dict[str, list] = {}
+        for name, typ in msg_types().items():
+            if topics is not None and name not in topics:
+                continue
+            self.messages[name] = []
+            durability = DurabilityPolicy.TRANSIENT_LOCAL if name.endswith("events") else DurabilityPolicy.VOLATILE
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+            probe.create_subscription(typ, name, self._callback(name), qos)
+
+    def _callback(self, name):
+        def store(msg):
+            self.messages[name].append((time.monotonic(), msg))
+        return store
+
+    def spin_until(self, predicate, timeout=15.0):
+        return spin_until(self.probe, predicate, timeout, self.probe.executor_for_test)
+
+    def spin_for(self, seconds):
+        self.spin_until(lambda: False, seconds)
+
+    def count(self, name):
+        return len(self.messages[name])
+
+    def events(self):
+        return [json.loads(m.data) for _, m in self.messages[NS + "events"]]
+
+    def clock(self):
+        return [m.clock.sec + 1e-9 * m.clock.nanosec for _, m in self.messages["/clock"]]
+
+    def wait_matched(self, timeout=10.0):
+        names = list(self.messages)
+        ok = self.spin_until(lambda: all(self.count(n) > 0 for n in names if not n.endswith("events")),
+                             timeout)
+        assert ok, {n: self.count(n) for n in names}
+
+
+def stamp_s(header):
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+
+
+def test_orientation_at_the_configured_rate_matches_the_offline_core(probe, start_node):
+    node = start_node({"publish_rate": 50.0})
+    c = Collector(probe, {NS + "orientation", NS + "pose", "/clock"})
+    c.wait_matched()
+    start = c.count(NS + "orientation")
+    t0 = time.monotonic()
+    c.spin_for(3.0)
+    rate = (c.count(NS + "orientation") - start) / (time.monotonic() - t0)
+    assert 40 <= rate <= 60, rate
+    quats = np.array([[m.w, m.x, m.y, m.z] for _, m in c.messages[NS + "orientation"]])
+    assert np.allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-12)
+    # compare with the core, offline, at the stamped simulation times
+    poses = [m for _, m in c.messages[NS + "pose"]]
+    times = np.array([stamp_s(p.header) for p in poses])
+    q_node = np.array([[p.pose.orientation.w, p.pose.orientation.x, p.pose.orientation.y,
+                        p.pose.orientation.z] for p in poses])
+    assert np.all(np.diff(times) > 0)
+    assert np.allclose(np.diff(times), 1.0 / 50.0, atol=1e-6)   # rtf 1 at 50 Hz
+    params = SimParameters(initial_rotvec=[math.pi / 2, 0.0, 0.01])   # the node's defaults (case e)
+    ticks = np.round(times * 50.0).astype(int)
+    offline = simulate(params, float(times[-1]) + 0.02, 0.02).trajectory
+    expected = quaternion_to_matrix(offline.quaternion[ticks])
+    # stamps are ns-rounded (≤ 5e-10 s), both runs are DOP853 at rtol 1e-10 and
+    # agree to ~1e-9; 1e-6 leaves room for neither to be a different solution
+    assert np.max(np.abs(quaternion_to_matrix(q_node) - expected)) < 1e-6
+    assert node.alive()
+
+
+def test_every_topic_arrives_with_its_type_and_plausible_content(probe, start_node):
+    node = start_node({"real_time_factor": 5.0})
+    c = Collector(probe)
+    c.wait_matched()
+    c.spin_for(1.0)
+    from quasirigid_sim.ros.messages import box_sides
+
+    energy = np.array([m.data for _, m in c.messages[NS + "energy"]])
+    e0 = SimParameters().angular_momentum[2] ** 2 / (2 * 4.25)      # K_rot(0) with e2 ≈ along S
+    assert np.allclose(energy[:, 3], energy[:, 0] + energy[:, 1] + energy[:, 2])
+    assert np.allclose(energy[:, 3] + energy[:, 4], e0, rtol=1e-4)   # E_mech + E_diss conserved
+    label = c.messages[NS + "energy"][0][1].layout.dim[0].label
+    assert "K_rot" in label and "E_dissipated" in label
+    moments = {stamp: m for stamp, m in zip(
+        [stamp_s(p.header) for _, p in c.messages[NS + "pose"]],
+        [np.array(m.data) for _, m in c.messages[NS + "principal_moments"]], strict=False)}
+    inertia = np.array([m.data for _, m in c.messages[NS + "inertia"]])
+    m_arr = np.array(list(moments.values()))
+    assert np.all(m_arr > 0)
+    n = min(len(m_arr), len(inertia))
+    assert np.allclose(inertia[:n], 4 * (m_arr[:n].sum(axis=1, keepdims=True) - m_arr[:n]), atol=1e-12)
+    # markers: a box sized from M at the same stamp, three axis arrows and S
+    for _, arr in c.messages[NS + "markers"][-5:]:
+        box = arr.markers[0]
+        assert box.type == box.CUBE and len(arr.markers) == 5
+        t = stamp_s(box.header)
+        if t in moments:
+            sides = box_sides(moments[t], 1.0)
+            assert np.allclose([box.scale.x, box.scale.y, box.scale.z], sides, atol=1e-12)
+        colours = [(m.color.r, m.color.g, m.color.b) for m in arr.markers[1:4]]
+        assert colours[0][0] > 0.5 and colours[1][1] > 0.5 and colours[2][2] > 0.5
+    imu = c.messages[NS + "imu"][-1][1]
+    omega = c.messages[NS + "angular_velocity"][-1][1]
+    assert imu.header.frame_id == "body" and omega.header.frame_id == "world"
+    gyro = np.array([imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z])
+    lab = np.array([omega.vector.x, omega.vector.y, omega.vector.z])
+    assert np.linalg.norm(gyro) == pytest.approx(np.linalg.norm(lab), rel=1e-9)   # same vector, two frames
+    assert imu.linear_acceleration.x == 0 and imu.orientation_covariance[0] > 0
+    clock = c.clock()
+    assert np.all(np.diff(clock) > 0)
+    assert node.alive()
+
+
+def set_parameters(probe, values):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(probe, "quasirigid_sim")
+    assert client.wait_for_services(timeout_sec=10.0)
+    params = [v if isinstance(v, Parameter) else Parameter(k, value=v) for k, v in values.items()]
+    future = client.set_parameters(params)
+    spin_until(probe, future.done, 10.0, probe.executor_for_test)
+    return future.result().results
+
+
+def get_parameter(probe, name):
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(probe, "quasirigid_sim")
+    assert client.wait_for_services(timeout_sec=10.0)
+    future = client.get_parameters([name])
+    spin_until(probe, future.done, 10.0, probe.executor_for_test)
+    return future.result().values[0]
+
+
+def test_setting_d_while_running_turns_flips_into_relaxation(probe, start_node):
+    from rclpy.parameter import Parameter
+
+    node = start_node({"d": 0.0, "gamma": 0.05, "real_time_factor": 20.0})
+    c = Collector(probe, {NS + "events", NS + "energy", "/clock"})
+    c.wait_matched()
+    assert c.spin_until(lambda: any(e["event"] == "flip" for e in c.events()), 30.0), c.events()
+    assert not any(e["event"] == "relaxed" for e in c.events())
+    # rejected sets: reasons name the parameter and the range; nothing changes
+    # (rclpy's own range check answers first for out-of-range doubles:
+    # "Parameter d out of range Min: 0.0, Max: 100.0, value: -0.5")
+    bad = [
+        ({"d": -0.5}, ("d", "Min: 0.0")),
+        ({"d": Parameter("d", Parameter.Type.INTEGER, 3)}, ("'d'", "send 3.0, not 3", "[0, 100]")),
+        ({"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY, [0.1, 0.2])}, ("'d_axes'", "3 doubles")),
+        ({"gamma": float("nan")}, ("gamma",)),
+        ({"sigma": 0.0}, ("sigma", "Min: 1e-09")),
+        ({"publish_rate": 10.0}, ("publish_rate", "read-only")),
+    ]
+    for values, fragments in bad:
+        (result,) = set_parameters(probe, values)
+        assert not result.successful, values
+        for fragment in fragments:
+            assert fragment in result.reason, result.reason
+    assert get_parameter(probe, "d").double_value == 0.0
+    clock_before = c.clock()[-1]
+    c.spin_for(0.5)
+    assert c.clock()[-1] > clock_before          # still publishing
+    (result,) = set_parameters(probe, {"d": 0.1})
+    assert result.successful, result.reason
+    t_set = c.clock()[-1]
+    assert c.spin_until(lambda: any(e["event"] == "relaxed" for e in c.events()), 40.0), c.events()
+    relaxed = [e for e in c.events() if e["event"] == "relaxed"][0]
+    assert relaxed["time"] > t_set - 25.0        # relaxation began after the change (hold 20)
+    diss = [m.data[4] for _, m in c.messages[NS + "energy"]]
+    assert diss[-1] > diss[0]
+    # per-axis form overrides, [] goes back to the isotropic value
+    (result,) = set_parameters(probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY,
+                                                             [0.1, 0.2, 0.3])})
+    assert result.successful, result.reason
+    (result,) = set_parameters(probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY, [])})
+    assert result.successful, result.reason
+    assert node.alive()
+
+
+def call(probe, srv_type, name, request):
+    client = probe.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(request)
+    spin_until(probe, future.done, 10.0, probe.executor_for_test)
+    return future.result()
+
+
+def test_pause_stops_the_clock_and_reset_goes_back_to_zero(probe, start_node):
+    from std_srvs.srv import SetBool, Trigger
+
+    start_node({"real_time_factor": 2.0})
+    c = Collector(probe, {"/clock", NS + "events"})
+    c.wait_matched()
+    c.spin_for(1.0)
+    reply = call(probe, SetBool, NS + "pause", SetBool.Request(data=True))
+    assert reply.success and "paused" in reply.message
+    c.spin_for(0.3)
+    n_paused = len(c.clock())
+    frozen = c.clock()[-1]
+    c.spin_for(1.0)
+    assert len(c.clock()) == n_paused and c.clock()[-1] == frozen
+    reply = call(probe, SetBool, NS + "pause", SetBool.Request(data=False))
+    assert reply.success
+    assert c.spin_until(lambda: c.clock()[-1] > frozen, 5.0)
+    reply = call(probe, Trigger, NS + "reset", Trigger.Request())
+    assert reply.success and "reset" in reply.message
+    assert c.spin_until(lambda: any(e["event"] == "reset" for e in c.events()), 5.0)
+    after = [t for t in c.clock() if t < frozen]
+    assert after and min(after) < 0.1
+
+
+def test_clock_advances_at_the_real_time_factor(probe, start_node):
+    start_node({"real_time_factor": 3.0})
+    c = Collector(probe, {"/clock"})
+    c.wait_matched()
+    c.spin_for(0.5)
+    w0, s0 = c.messages["/clock"][-1][0], c.clock()[-1]
+    c.spin_for(3.0)
+    w1, s1 = c.messages["/clock"][-1][0], c.clock()[-1]
+    assert (s1 - s0) / (w1 - w0) == pytest.approx(3.0, rel=0.1)
+
+
+def test_blow_up_is_an_event_and_the_node_stays_alive_without_nan(probe, start_node):
+    from std_srvs.srv import Trigger
+
+    node = start_node({"angular_momentum": [0.0, 0.0, 1e8]})
+    c = Collector(probe, {NS + "events", NS + "energy"})
+    assert c.spin_until(lambda: any(e["event"] == "blow_up" for e in c.events()), 20.0), c.events()
+    event = [e for e in c.events() if e["event"] == "blow_up"][0]
+    assert event["reason"]
+    n = c.count(NS + "energy")
+    c.spin_for(1.0)
+    assert c.count(NS + "energy") == n            # stopped publishing
+    assert all(np.all(np.isfinite(m.data)) for _, m in c.messages[NS + "energy"])
+    reply = call(probe, Trigger, NS + "reset", Trigger.Request())
+    assert reply.success and node.alive()
+    assert "blew up" in node.log()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_and_sigterm_exit_0(probe, start_node, sig):
+    node = start_node()
+    c = Collector(probe, {"/clock"})
+    c.wait_matched()
+    assert node.stop(sig) == 0, node.log()
+    assert "Traceback" not in node.log()
+
+
+def test_bad_startup_parameter_is_one_line_and_exit_2(start_node):
+    node = start_node({"sigma": -1.0})
+    node.proc.wait(30)
+    assert node.proc.returncode == 2, node.log()
+    assert "sigma" in node.log() and "Traceback" not in node.log()
+
+
+def test_preset_file_loads_into_the_node(probe, start_node):
+    from quasirigid_sim import preset_path
+
+    start_node(params_file=preset_path("case_b"), params={"real_time_factor": 10.0})
+    c = Collector(probe, {NS + "energy"})
+    c.wait_matched()
+    c.spin_for(1.0)
+    assert all(m.data[4] == 0.0 for _, m in c.messages[NS + "energy"])   # case (b): no dissipation
+    assert get_parameter(probe, "d").double_value == 0.0
