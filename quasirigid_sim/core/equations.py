@@ -133,7 +133,77 @@ def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no co
     out[11] = 4.0 * (g0 * v0 * v0 + g1 * v1 * v1 + g2 * v2 * v2)
 
 
-# --- vectorised quantities over samples (numpy, not compiled) --------------
+# --- derived quantities of samples (compiled, one pass) ---------------------
+
+# Columns of derived(): each name is a Trajectory property (see trajectory.py).
+D_QUAT, D_MOMENTS, D_PI, D_INERTIA = slice(0, 4), slice(4, 7), slice(7, 10), slice(10, 13)
+D_S_BODY, D_SPIN_BODY, D_OMEGA_BODY = slice(13, 16), slice(16, 19), slice(19, 22)
+D_OMEGA_LAB, D_SPIN_LAB = slice(22, 25), slice(25, 28)
+D_K_ROT, D_K_DIL, D_V_EL, D_E_MECH, D_E_DISS, D_RATE_DIFFUSION, D_RATE_FRICTION = range(28, 35)
+D_ROTATION = slice(35, 44)
+N_DERIVED = 44
+
+
+@numba.njit(cache=True)
+def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Physical quantities of each state row of ``ys`` (n, 12) → (n, N_DERIVED)."""
+    n = ys.shape[0]
+    out = np.empty((n, N_DERIVED))
+    rigid = p[P_RIGID] != 0.0
+    S = p[P_S:P_S + 3]
+    for k in range(n):
+        y = ys[k]
+        o = out[k]
+        norm = np.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
+        w, x, yy, z = y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm
+        o[0], o[1], o[2], o[3] = w, x, yy, z
+        # Q (body → lab), row-major; column α is e_α in the lab frame
+        q = o[35:44]
+        q[0], q[1], q[2] = 1 - 2 * (yy * yy + z * z), 2 * (x * yy - w * z), 2 * (x * z + w * yy)
+        q[3], q[4], q[5] = 2 * (x * yy + w * z), 1 - 2 * (x * x + z * z), 2 * (yy * z - w * x)
+        q[6], q[7], q[8] = 2 * (x * z - w * yy), 2 * (yy * z + w * x), 1 - 2 * (x * x + yy * yy)
+        trace = 0.0
+        for a in range(3):
+            if rigid:
+                o[4 + a] = p[P_REST + a]
+                o[7 + a] = 0.0
+            else:
+                o[4 + a] = y[4 + a] ** 2
+                o[7 + a] = 2.0 * y[4 + a] * y[7 + a]
+            trace += o[4 + a]
+        k_rot = 0.0
+        for a in range(3):
+            o[10 + a] = 4.0 * (trace - o[4 + a])
+            o[13 + a] = q[a] * S[0] + q[3 + a] * S[1] + q[6 + a] * S[2]   # s = Qᵀ S
+            o[16 + a] = o[13 + a] / o[10 + a]                            # Ω_p
+            k_rot += 0.5 * o[13 + a] * o[16 + a]
+        c0 = o[17] * o[15] - o[18] * o[14]                               # Ω_p × s
+        c1 = o[18] * o[13] - o[16] * o[15]
+        c2 = o[16] * o[14] - o[17] * o[13]
+        d0 = 0.0 if rigid else p[P_D]
+        d1 = 0.0 if rigid else p[P_D + 1]
+        d2 = 0.0 if rigid else p[P_D + 2]
+        o[19], o[20], o[21] = o[16] - d0 * c0, o[17] - d1 * c1, o[18] - d2 * c2
+        for i in range(3):
+            o[22 + i] = q[3 * i] * o[19] + q[3 * i + 1] * o[20] + q[3 * i + 2] * o[21]
+            o[25 + i] = q[3 * i] * o[16] + q[3 * i + 1] * o[17] + q[3 * i + 2] * o[18]
+        k_dil = 0.0
+        v_el = 0.0
+        friction = 0.0
+        if not rigid:
+            for a in range(3):
+                k_dil += 2.0 * y[7 + a] ** 2
+                v_el += 0.5 * (o[4 + a] - p[P_REST + a]) ** 2 / p[P_SIGMA + a]
+                friction += 4.0 * p[P_GAMMA + a] * y[7 + a] ** 2
+        o[28], o[29], o[30] = k_rot, k_dil, v_el
+        o[31] = k_rot + k_dil + v_el
+        o[32] = y[10] + y[11]
+        o[33] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
+        o[34] = friction
+    return out
+
+
+# --- vectorised helpers (numpy) ----------------------------------------------
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices Q (…, 3, 3) of unit quaternions (…, 4), w first.
@@ -148,7 +218,3 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
     ], -2)
 
-
-def principal_inertia(moments: np.ndarray) -> np.ndarray:
-    """I_α = 4 (M₁ + M₂ + M₃ − M_α), principal moments of inertia."""
-    return 4.0 * (moments.sum(axis=-1, keepdims=True) - moments)

@@ -8,13 +8,27 @@ from functools import cached_property
 import numpy as np
 
 from .equations import (
+    D_E_DISS,
+    D_E_MECH,
+    D_INERTIA,
+    D_K_DIL,
+    D_K_ROT,
+    D_MOMENTS,
+    D_OMEGA_BODY,
+    D_OMEGA_LAB,
+    D_PI,
+    D_QUAT,
+    D_RATE_DIFFUSION,
+    D_RATE_FRICTION,
+    D_ROTATION,
+    D_S_BODY,
+    D_SPIN_BODY,
+    D_SPIN_LAB,
+    D_V_EL,
     E_DIFFUSION,
     E_FRICTION,
-    QUAT,
-    SHAPE,
-    SHAPE_RATE,
-    principal_inertia,
-    quaternion_to_matrix,
+    derived,
+    pack_parameters,
 )
 from .parameters import SimParameters
 
@@ -41,107 +55,94 @@ class Trajectory:
         return self.t.size
 
     @cached_property
+    def _derived(self) -> np.ndarray:
+        # every quantity below, computed in one compiled pass over the samples
+        return derived(np.ascontiguousarray(self.y, dtype=float), pack_parameters(self.params))
+
+    @property
     def quaternion(self) -> np.ndarray:
         """Unit quaternions body → lab, (w, x, y, z), shape (n, 4)."""
-        q = self.y[:, QUAT]
-        return q / np.linalg.norm(q, axis=1, keepdims=True)
+        return self._derived[:, D_QUAT]
 
-    @cached_property
+    @property
     def rotation(self) -> np.ndarray:
         """Q = Rᵀ, (n, 3, 3); column α is e_α in the lab frame."""
-        return quaternion_to_matrix(self.quaternion)
+        return self._derived[:, D_ROTATION].reshape(-1, 3, 3)
 
-    @cached_property
+    @property
     def principal_axes(self) -> np.ndarray:
         """e₁, e₂, e₃ in the lab frame, (n, 3 axes, 3 components)."""
         return np.swapaxes(self.rotation, 1, 2)
 
-    @cached_property
+    @property
     def moments(self) -> np.ndarray:
         """Central moments M_α (eigenvalues of the gyration tensor), (n, 3)."""
-        if self.params.rigid:
-            return np.broadcast_to(self.params.rest_moments, (len(self), 3)).copy()
-        return self.y[:, SHAPE] ** 2
+        return self._derived[:, D_MOMENTS]
 
-    @cached_property
+    @property
     def dilational_momentum(self) -> np.ndarray:
         """Π_α = dM_α/dt = 2 r_α v_α, (n, 3)."""
-        if self.params.rigid:
-            return np.zeros((len(self), 3))
-        return 2.0 * self.y[:, SHAPE] * self.y[:, SHAPE_RATE]
+        return self._derived[:, D_PI]
 
-    @cached_property
+    @property
     def inertia(self) -> np.ndarray:
         """Principal moments of inertia I_α = 4 (ΣM − M_α), (n, 3)."""
-        return principal_inertia(self.moments)
+        return self._derived[:, D_INERTIA]
 
-    @cached_property
+    @property
     def angular_momentum_body(self) -> np.ndarray:
         """s = Qᵀ S, the angular momentum in the principal frame, (n, 3)."""
-        return np.einsum("nji,j->ni", self.rotation, self.params.angular_momentum)
+        return self._derived[:, D_S_BODY]
 
-    @cached_property
+    @property
     def spin_velocity_body(self) -> np.ndarray:
         """Ω_p = s / I, the spin velocity I⁻¹S in the principal frame."""
-        return self.angular_momentum_body / self.inertia
+        return self._derived[:, D_SPIN_BODY]
 
-    @cached_property
+    @property
     def spin_velocity(self) -> np.ndarray:
         """Ω = I⁻¹ S in the lab frame."""
-        return np.einsum("nij,nj->ni", self.rotation, self.spin_velocity_body)
+        return self._derived[:, D_SPIN_LAB]
 
-    @cached_property
-    def _torque_arm_body(self) -> np.ndarray:
-        # Ω_p × s, the principal-frame components of Ω × S
-        return np.cross(self.spin_velocity_body, self.angular_momentum_body)
-
-    @cached_property
-    def _diffusion(self) -> np.ndarray:
-        return np.zeros(3) if self.params.rigid else self.params.d
-
-    @cached_property
+    @property
     def angular_velocity_body(self) -> np.ndarray:
         """ω = Ω_p − d ∘ (Ω_p × s): angular velocity of the body, body frame."""
-        return self.spin_velocity_body - self._diffusion * self._torque_arm_body
+        return self._derived[:, D_OMEGA_BODY]
 
-    @cached_property
+    @property
     def angular_velocity(self) -> np.ndarray:
         """Angular velocity of the principal frame in the lab frame."""
-        return np.einsum("nij,nj->ni", self.rotation, self.angular_velocity_body)
+        return self._derived[:, D_OMEGA_LAB]
 
-    @cached_property
+    @property
     def rotational_energy(self) -> np.ndarray:
         """K_rot = ½ Sᵀ I⁻¹ S."""
-        return 0.5 * np.sum(self.angular_momentum_body**2 / self.inertia, axis=1)
+        return self._derived[:, D_K_ROT]
 
-    @cached_property
+    @property
     def dilational_energy(self) -> np.ndarray:
         """K_dil = Σ Π_α² / (2 M_α) = 2 Σ v_α² (regular at M_α = 0)."""
-        if self.params.rigid:
-            return np.zeros(len(self))
-        return 2.0 * np.sum(self.y[:, SHAPE_RATE] ** 2, axis=1)
+        return self._derived[:, D_K_DIL]
 
-    @cached_property
+    @property
     def elastic_energy(self) -> np.ndarray:
         """V_el = ½ Σ (M_α − M_α^rest)² / Σ_α."""
-        return 0.5 * np.sum((self.moments - self.params.rest_moments) ** 2 / self.params.sigma, axis=1)
+        return self._derived[:, D_V_EL]
 
-    @cached_property
+    @property
     def mechanical_energy(self) -> np.ndarray:
         """E_mech = K_rot + K_dil + V_el."""
-        return self.rotational_energy + self.dilational_energy + self.elastic_energy
+        return self._derived[:, D_E_MECH]
 
-    @cached_property
+    @property
     def diffusion_dissipation_rate(self) -> np.ndarray:
         """(Ω×S)ᵀ D (Ω×S), the power lost to orientational diffusion."""
-        return np.sum(self._diffusion * self._torque_arm_body**2, axis=1)
+        return self._derived[:, D_RATE_DIFFUSION]
 
-    @cached_property
+    @property
     def friction_dissipation_rate(self) -> np.ndarray:
         """Σ γ_α Π_α² / M_α = 4 Σ γ_α v_α², the power lost to dilational friction."""
-        if self.params.rigid:
-            return np.zeros(len(self))
-        return 4.0 * np.sum(self.params.gamma * self.y[:, SHAPE_RATE] ** 2, axis=1)
+        return self._derived[:, D_RATE_FRICTION]
 
     @cached_property
     def dissipated_energy_split(self) -> np.ndarray:
@@ -149,10 +150,10 @@ class Trajectory:
         columns diffusion and friction."""
         return self.y[:, [E_DIFFUSION, E_FRICTION]].copy()
 
-    @cached_property
+    @property
     def dissipated_energy(self) -> np.ndarray:
         """Total energy dissipated since t = 0 (integrated, not inferred)."""
-        return self.y[:, E_DIFFUSION] + self.y[:, E_FRICTION]
+        return self._derived[:, D_E_DISS]
 
     @cached_property
     def axis_alignment(self) -> np.ndarray:

@@ -60,12 +60,15 @@ TOPICS = (
     Topic("~/energy", Float64MultiArray, TELEMETRY_QOS, "[K_rot, K_dil, V_el, E_mech, E_dissipated]"),
     Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS, "angular velocity of the body, lab frame"),
     Topic("~/imu", Imu, TELEMETRY_QOS, "virtual IMU on the body: orientation, body-frame gyro, zero accel"),
-    Topic("~/markers", MarkerArray, TELEMETRY_QOS, "box sized by the moments, e1 e2 e3 and S arrows"),
+    Topic("~/markers", MarkerArray, TELEMETRY_QOS,
+          "box sized by the moments, e1 e2 e3 and S arrows (at most MARKER_RATE Hz)"),
     Topic("~/events", String, EVENTS_QOS, "JSON: flip, relaxed, blow_up, reset"),
     Topic("/clock", Clock, CLOCK_QOS, "simulation time"),
 )
 TOPIC_BY_NAME = {t.name: t for t in TOPICS}
 
+#: markers are for eyes: at most this many per second of wall time
+MARKER_RATE = 25.0
 ENERGY_LABELS = ("K_rot", "K_dil", "V_el", "E_mech", "E_dissipated")
 MOMENT_LABELS = ("M1", "M2", "M3")
 INERTIA_LABELS = ("I1", "I2", "I3")
@@ -179,7 +182,7 @@ class MessageBuilder:
         arrows.append(_arrow(4, (0.0, 0.0, 1.0), 2.0, (1.0, 0.8, 0.0, 1.0), frame_id))
         self.markers = MarkerArray(markers=[box, *arrows])
 
-    def build(self, sample: Sample) -> dict[str, object]:
+    def build(self, sample: Sample, with_markers: bool = True) -> dict[str, object]:
         """The message of every telemetry topic (not events) for one sample."""
         now = stamp(sample.t)
         w, x, y, z = (float(v) for v in sample.quaternion)
@@ -193,6 +196,21 @@ class MessageBuilder:
         self.imu.orientation = orientation
         gx, gy, gz = (float(v) for v in sample.angular_velocity_body)
         self.imu.angular_velocity = Vector3(x=gx, y=gy, z=gz)
+        out = {
+            "~/orientation": orientation,
+            "~/pose": self.pose,
+            "~/principal_moments": _labelled(sample.moments, MOMENT_LABELS, "principal_moments"),
+            "~/inertia": _labelled(sample.inertia, INERTIA_LABELS, "inertia"),
+            "~/energy": _labelled(sample.energies, ENERGY_LABELS, "energy"),
+            "~/angular_velocity": self.omega,
+            "~/imu": self.imu,
+            "/clock": Clock(clock=now),
+        }
+        if with_markers:
+            out["~/markers"] = self._update_markers(sample, now, orientation)
+        return out
+
+    def _update_markers(self, sample: Sample, now: Time, orientation: Quaternion) -> MarkerArray:
         box, *arrows = self.markers.markers
         for marker in self.markers.markers:
             marker.header.stamp = now
@@ -203,17 +221,7 @@ class MessageBuilder:
         for marker, direction, length in zip(arrows, directions, (1.5, 1.5, 1.5, 2.0), strict=True):
             marker.points[1] = Point(x=float(direction[0] * length), y=float(direction[1] * length),
                                      z=float(direction[2] * length))
-        return {
-            "~/orientation": orientation,
-            "~/pose": self.pose,
-            "~/principal_moments": _labelled(sample.moments, MOMENT_LABELS, "principal_moments"),
-            "~/inertia": _labelled(sample.inertia, INERTIA_LABELS, "inertia"),
-            "~/energy": _labelled(sample.energies, ENERGY_LABELS, "energy"),
-            "~/angular_velocity": self.omega,
-            "~/imu": self.imu,
-            "~/markers": self.markers,
-            "/clock": Clock(clock=now),
-        }
+        return self.markers
 
 
 def event_message(event: Event) -> String:

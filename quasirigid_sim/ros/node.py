@@ -22,17 +22,17 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import SetParametersResult
 from std_srvs.srv import SetBool, Trigger
 
 from ..core.analysis import Event, EventDetector
 from ..core.integrator import BlowUpError, Integrator
-from ..core.parameters import ParameterError, SimParameters
+from ..core.parameters import ParameterError
 from ..core.trajectory import Trajectory
 from . import messages
 from .parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
@@ -59,6 +59,8 @@ class SimNode(Node):
                             for t in messages.TOPICS}
         self.sinks: list[Any] = []   # telemetry writers: write(topic_name, msg, t)
         self._builder = messages.MessageBuilder(self._frame_id)
+        self._ticks = 0
+        self._marker_every = max(1, round(self._rate / messages.MARKER_RATE))
         self._integrator = Integrator(self._params)
         self._detector = EventDetector()
         self._paused = False
@@ -186,7 +188,9 @@ class SimNode(Node):
         if not sample.is_finite():
             self._blow_up("a published quantity became non-finite", integ.t)
             return
-        for name, msg in self._builder.build(sample).items():
+        self._ticks += 1
+        with_markers = self._ticks % self._marker_every == 0 or self._ticks == 1
+        for name, msg in self._builder.build(sample, with_markers).items():
             self._publish(name, msg, sample.t)
         for event in self._detector.update(sample.t, float(traj.axis_alignment[0, 1]),
                                            float(traj.precession_angle[0])):
