@@ -187,7 +187,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.csv:
         result.trajectory.write_csv(args.csv)
     if args.mcap:
-        from .telemetry.mcap_writer import write_trajectory
+        from .telemetry.recording import write_trajectory
 
         write_trajectory(args.mcap, result.trajectory, summary.events)
     print(summary.as_text())

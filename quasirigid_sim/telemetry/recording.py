@@ -1,0 +1,63 @@
+"""Recording the node's topic table to MCAP, live (node) or offline (CLI)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ..core.analysis import Event
+from ..core.trajectory import Trajectory
+from ..ros import messages
+from .mcap_writer import McapWriter
+
+DEFAULT_NAMESPACE = "/quasirigid_sim"
+
+
+def default_resolution(namespace: str = DEFAULT_NAMESPACE) -> dict[str, str]:
+    """Resolved names of the topic table for a node called ``namespace``."""
+    return {t.name: t.name.replace("~", namespace, 1) if t.name.startswith("~") else t.name
+            for t in messages.TOPICS}
+
+
+class TopicRecorder:
+    """A node sink: every published message of the topic table into MCAP."""
+
+    def __init__(self, path: str | Path, resolved: dict[str, str] | None = None) -> None:
+        self.resolved = resolved or default_resolution()
+        self.writer = McapWriter(path)
+        for topic in messages.TOPICS:
+            self.writer.add_channel(self.resolved[topic.name], topic.type_name, [topic.qos])
+
+    def write(self, name: str, msg: Any, t: float) -> None:
+        """Record ``msg`` published on ``name`` (relative name) at simulation time ``t``."""
+        self.writer.write_message(self.resolved[name], msg, t)
+
+    def close(self) -> None:
+        """Finish the file (summary and index)."""
+        self.writer.close()
+
+
+def write_trajectory(path: str | Path, traj: Trajectory, events: list[Event],
+                     namespace: str = DEFAULT_NAMESPACE) -> int:
+    """Write an offline run as the node would have published it; returns the message count.
+
+    Markers go out at most every 1/MARKER_RATE of simulation time, events at
+    the first sample at or after their time.
+    """
+    recorder = TopicRecorder(path, default_resolution(namespace))
+    builder = messages.MessageBuilder()
+    pending = sorted(events, key=lambda e: e.t)
+    step = float(traj.t[1] - traj.t[0]) if len(traj) > 1 else 1.0
+    marker_every = max(1, round(1.0 / messages.MARKER_RATE / step))
+    try:
+        for i in range(len(traj)):
+            sample = messages.Sample.from_trajectory(traj, i)
+            for name, msg in builder.build(sample, with_markers=i % marker_every == 0).items():
+                recorder.write(name, msg, sample.t)
+            while pending and pending[0].t <= sample.t:
+                recorder.write("~/events", messages.event_message(pending.pop(0)), sample.t)
+        for event in pending:   # e.g. a blow-up after the last sample
+            recorder.write("~/events", messages.event_message(event), float(traj.t[-1]))
+    finally:
+        recorder.close()
+    return recorder.writer.message_count
