@@ -1,4 +1,4 @@
-"""Command line: ``quasirigid-sim run | paper | replay``.
+"""Command line: ``quasirigid-sim run | paper | replay | screenshot``.
 
 Offline use of the core (and of the telemetry writers); no ROS needed.
 Bad input prints one line naming the parameter and its allowed range and
@@ -141,10 +141,22 @@ def make_parser() -> argparse.ArgumentParser:
     paper.add_argument("--out", default="out/paper", metavar="DIR", help="output folder (default out/paper)")
     paper.add_argument("--t-end", type=float, help="override the presets' end time")
 
-    replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint")
+    replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint",
+                            description="Build a rerun recording of the tumbling body, its principal "
+                            "axes and their traces, and the curves of Fig. 2 from an MCAP file "
+                            "written by sim_node, recorder_node or 'run --mcap'.")
     replay.add_argument("mcap", metavar="FILE.mcap")
     replay.add_argument("--rrd", metavar="OUT.rrd", help="write a .rrd file (default FILE.rrd)")
-    replay.add_argument("--spawn", action="store_true", help="open a local rerun viewer (127.0.0.1)")
+    replay.add_argument("--spawn", action="store_true",
+                        help="also show it in a local rerun viewer bound to 127.0.0.1")
+    replay.add_argument("--until", type=float, metavar="T", help="only simulation times ≤ T")
+
+    shot = sub.add_parser("screenshot", help="headless PNGs of a .rrd at given simulation times",
+                          description="Needs Mesa's Vulkan (scripts/setup_system.sh).")
+    shot.add_argument("rrd", metavar="FILE.rrd")
+    shot.add_argument("--at", type=float, nargs="+", required=True, metavar="T", help="simulation times")
+    shot.add_argument("--out", nargs="+", required=True, metavar="PNG", help="one PNG per time")
+    shot.add_argument("--window-size", default="1280x720", help="WIDTHxHEIGHT (default 1280x720)")
     return parser
 
 
@@ -210,11 +222,26 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """``quasirigid-sim replay``."""
-    from .telemetry.replay import replay
+    from .telemetry.rerun_log import replay
 
-    out = replay(Path(args.mcap), rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn)
+    if not Path(args.mcap).is_file():
+        raise ParameterError("mcap", args.mcap, "an existing MCAP file")
+    start = time.monotonic()
+    out = replay(Path(args.mcap), rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
+                 until=args.until)
     if out is not None:
-        print(f"wrote {out}")
+        print(f"wrote {out} in {time.monotonic() - start:.2f} s")
+    return 0
+
+
+def cmd_screenshot(args: argparse.Namespace) -> int:
+    """``quasirigid-sim screenshot``."""
+    from .telemetry.screenshot import screenshots
+
+    if len(args.at) != len(args.out):
+        raise ParameterError("out", args.out, f"{len(args.at)} paths, one per --at time")
+    for path in screenshots(Path(args.rrd), args.at, [Path(o) for o in args.out], args.window_size):
+        print(f"wrote {path}")
     return 0
 
 
@@ -223,7 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     try:
         args = parser.parse_args(argv)
-        return {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay}[args.command](args)
+        commands = {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay, "screenshot": cmd_screenshot}
+        return commands[args.command](args)
     except (UsageError, ParameterError, ConfigError) as err:
         print(f"quasirigid-sim: error: {err}", file=sys.stderr)
         return 2

@@ -60,8 +60,8 @@ def test_ros2_run_lookup_finds_and_runs_sim_node(colcon_install, probe):
     proc = subprocess.Popen([str(exe), "--ros-args", "-p", "real_time_factor:=5.0"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        from rosgraph_msgs.msg import Clock
         from ros_support import spin_until
+        from rosgraph_msgs.msg import Clock
 
         got = []
         probe.create_subscription(Clock, "/clock", got.append, 10)

@@ -58,6 +58,7 @@ class SimNode(Node):
         self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
                             for t in messages.TOPICS}
         self.sinks: list[Any] = []   # telemetry writers: write(topic_name, msg, t)
+        self._open_sinks()
         self._builder = messages.MessageBuilder(self._frame_id)
         self._ticks = 0
         self._marker_every = max(1, round(self._rate / messages.MARKER_RATE))
@@ -78,6 +79,25 @@ class SimNode(Node):
         self._publish_state()
         self._thread = threading.Thread(target=self._run, name="sim_loop", daemon=True)
         self._thread.start()
+
+    def _open_sinks(self) -> None:
+        path = str(self._values["record_mcap"])
+        if path:
+            from ..telemetry.recording import TopicRecorder
+
+            resolved = {name: pub.topic_name for name, pub in self._topic_publishers.items()}
+            self.sinks.append(TopicRecorder(path, resolved))
+            self.get_logger().info(f"recording every published message to {path}")
+        spec = str(self._values["rerun"])
+        if spec and spec != "off":
+            from ..telemetry.rerun_log import RerunSink
+
+            s = self._params.angular_momentum
+            try:
+                self.sinks.append(RerunSink(spec, self._params.mass, s / float(np.linalg.norm(s))))
+            except ValueError as err:
+                raise ParameterError("rerun", spec, "off | save:PATH.rrd | connect:ADDRESS") from err
+            self.get_logger().info(f"rerun: {spec}")
 
     # --- parameters ------------------------------------------------------
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:

@@ -10,7 +10,7 @@ One layout for both uses:
 Entities (timeline ``sim_time``, simulation seconds):
 
 * ``world/body`` Transform3D (body→lab) and ``world/body/box`` Boxes3D sized
-  by the current central moments (a_α = √(12 M_α / m))
+  by the current central moments (a_α = √(12 M_α / m), drawn at BOX_SCALE)
 * ``world/axes/e1..e3`` Arrows3D, red / green / blue
 * ``world/traces/eN/{old,mid,new}`` LineStrips3D: the recent path of the
   tips on the unit sphere, fading with age (as the source's Fig. 1)
@@ -43,6 +43,8 @@ TRACE_SPAN = 12.0
 TRACE_POINTS = 240
 TRACE_ALPHAS = (50, 120, 255)
 DEFAULT_GRPC = "rerun+http://127.0.0.1:9876/proxy"
+#: the box is drawn at this fraction of its size (sides a_α = √(12 M_α/m))
+BOX_SCALE = 0.3
 
 
 def _disable_analytics() -> None:
@@ -70,6 +72,7 @@ def blueprint() -> Any:
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline=TIMELINE, play_state="following"),
         collapse_panels=True,
     )
 
@@ -117,7 +120,7 @@ def _static(rec: Any, s_hat: np.ndarray) -> None:
         rr.log(f"world/axes/e{a + 1}", rr.Arrows3D.from_fields(colors=[colour], radii=0.025,
                                                                labels=[f"e{a + 1}"]),
                static=True, recording=rec)
-    for name, colour in (("K_rot", (20, 20, 20)), ("K_dil", (150, 60, 200))):
+    for name, colour in (("K_rot", (230, 230, 230)), ("K_dil", (170, 80, 230))):
         rr.log(f"plots/energy/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True, recording=rec)
     for group, label in (("moments", "M"), ("inertia", "I")):
         for a, colour in enumerate(AXIS_COLOURS):
@@ -158,7 +161,8 @@ def send_run(rec: Any, data: RunData, *, static: bool = True, trace_every: int =
     rr.send_columns("world/body", indexes=[times],
                     columns=rr.Transform3D.columns(quaternion=np.column_stack([q[:, 1:], q[:, :1]])),
                     recording=rec)
-    sides = np.sqrt(12.0 * data.moments / data.mass)
+    # drawn at BOX_SCALE of its size, so it sits inside the unit sphere of the traces
+    sides = BOX_SCALE * np.sqrt(12.0 * data.moments / data.mass)
     rr.send_columns("world/body/box", indexes=[times], columns=rr.Boxes3D.columns(half_sizes=sides / 2),
                     recording=rec)
     axes = data.principal_axes

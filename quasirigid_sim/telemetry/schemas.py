@@ -28,7 +28,7 @@ def _prefixes() -> list[Path]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def msg_text(type_name: str) -> str:
     """Text of the installed .msg file of ``pkg/Type`` or ``pkg/msg/Type``."""
     pkg, name = _split(type_name)
@@ -64,7 +64,7 @@ def dependencies(pkg: str, text: str) -> list[str]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def schema_text(type_name: str) -> str:
     """The concatenated ros2msg schema of ``pkg/msg/Type`` (rosbag2's rule)."""
     pkg, name = _split(type_name)

@@ -1,0 +1,121 @@
+"""``recorder_node``: record topics of any running graph to MCAP (no rosbag2 needed).
+
+Types are discovered from the graph, subscriptions take the publishers' QoS
+(reliability, durability), messages are written serialized as they arrive
+(no decode), and the file is the same format as ``sim_node``'s own
+recording: ros2 profile, ros2msg schemas, CDR, ``offered_qos_profiles``,
+zstd chunks flushed by time. Log time is the node's clock: simulation time
+when ``use_sim_time`` is true (the default here), so a recording of
+``sim_node`` lines up with its own.
+
+    recorder_node --ros-args -p output:=run.mcap [-p topics:="['/quasirigid_sim/pose']"]
+
+Parameters: ``output`` (path), ``topics`` (names; empty = every topic under
+``/quasirigid_sim`` plus ``/clock``), ``discovery_timeout`` (s to wait for
+the requested topics).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .mcap_writer import McapWriter, qos_yaml
+from .rerun_log import message_class
+
+DEFAULT_PREFIX = "/quasirigid_sim/"
+
+
+class RecorderNode(Node):
+    """Subscribes to discovered topics and writes them to one MCAP file."""
+
+    def __init__(self, argv: list[str] | None = None) -> None:
+        # simulation time by default; `-p use_sim_time:=false` keeps wall time
+        user_set = any("use_sim_time" in a for a in (argv if argv is not None else sys.argv))
+        overrides = [] if user_set else [Parameter("use_sim_time", value=True)]
+        super().__init__("recorder", parameter_overrides=overrides)
+        self.declare_parameter("output", "recording.mcap",
+                               ParameterDescriptor(description="MCAP file to write", read_only=True))
+        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description="topics to record; unset = every /quasirigid_sim/* topic and /clock",
+            read_only=True))
+        self.declare_parameter("discovery_timeout", 10.0, ParameterDescriptor(
+            description="seconds to wait for the requested topics to appear", read_only=True))
+        output = self.get_parameter("output").value
+        requested = self.get_parameter("topics").value
+        self._requested = list(requested) if requested else None
+        self._writer = McapWriter(output)
+        self._subscriptions: dict[str, Any] = {}
+        self._started = self.get_clock().now()
+        self._deadline = float(self.get_parameter("discovery_timeout").value)
+        self._discover_timer = self.create_timer(0.2, self._discover)
+        self.get_logger().info(f"recording to {output}")
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return self._writer.message_count
+
+    def _wanted(self, topic: str) -> bool:
+        if self._requested is not None:
+            return topic in self._requested
+        return topic.startswith(DEFAULT_PREFIX) or topic == "/clock"
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscriptions or not self._wanted(topic) or not types:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            self._subscribe(topic, types[0], [i.qos_profile for i in infos])
+        if self._requested is not None and all(t in self._subscriptions for t in self._requested):
+            self._discover_timer.cancel()
+
+    def _subscribe(self, topic: str, type_name: str, offered: list[QoSProfile]) -> None:
+        reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+        transient = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1000,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+        )
+        self._writer.add_channel(topic, type_name, qos_yaml(offered))
+        self._subscriptions[topic] = self.create_subscription(
+            message_class(type_name), topic, lambda data, t=topic: self._record(t, data), qos, raw=True)
+        self.get_logger().info(f"recording {topic} [{type_name}]")
+
+    def _record(self, topic: str, data: bytes) -> None:
+        self._writer.write_serialized(topic, data, self.get_clock().now().nanoseconds)
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary and index)."""
+        self._writer.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point; exit 0 on Ctrl-C / SIGTERM with a complete file."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RecorderNode(args)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
