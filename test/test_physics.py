@@ -221,3 +221,11 @@ def test_overflowing_state_is_a_typed_blow_up():
     params = SimParameters(angular_momentum=[0, 0, 1e200], initial_rotvec=[np.pi / 2, 0, 0.01])
     with pytest.raises(BlowUpError, match="round-off|non-finite|steps"):
         Integrator(params).advance(1.0)
+
+
+@pytest.mark.parametrize("t_end, dt_out", [(0.3, 0.1), (0.3, 0.05), (7.000000001, 0.05), (14.25, 0.05)])
+def test_sample_times_end_on_t_end_even_when_rounding_overshoots(case_params, t_end, dt_out):
+    # 3 × 0.1 = 0.30000000000000004 > 0.3: the last sample must still be reachable
+    traj = simulate(case_params("e"), t_end, dt_out).trajectory
+    assert traj.t[-1] <= t_end
+    assert traj.t[-1] == pytest.approx(dt_out * np.floor(t_end / dt_out + 1e-9), abs=1e-12)

@@ -36,7 +36,8 @@ def sample_times(t_end: float, dt_out: float) -> np.ndarray:
     if not np.isfinite(dt_out) or not 0 < dt_out <= t_end:
         raise ParameterError("dt_out", dt_out, f"a finite number in (0, t_end = {t_end:g}]")
     n = int(np.floor(t_end / dt_out * (1 + 1e-12) + 1e-9))
-    return dt_out * np.arange(n + 1)
+    # k·dt_out can round past t_end (3 × 0.1 > 0.3): clip, or it is never reached
+    return np.minimum(dt_out * np.arange(n + 1), t_end)
 
 
 def simulate(params: SimParameters, t_end: float, dt_out: float,
@@ -54,8 +55,11 @@ def simulate(params: SimParameters, t_end: float, dt_out: float,
     done = 0
     try:
         while done < times.size:
+            before = done
             done = integ.fill_samples(times, samples, done, min(done + CHUNK_SAMPLES, times.size),
                                       float(t_end))
+            if done == before:
+                raise RuntimeError(f"no progress at t = {integ.t!r} (sample {times[done]!r})")
             if progress is not None:
                 progress(float(times[done - 1]))
     except BlowUpError as err:

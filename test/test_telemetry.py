@@ -1,0 +1,291 @@
+"""MCAP recordings read back by independent readers; rerun replay and screenshots."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quasirigid_sim import SimParameters, preset_path, load_config, quaternion_to_matrix, simulate
+from quasirigid_sim.ros.messages import TOPICS
+
+NS = "/quasirigid_sim/"
+TYPES = {t.name.replace("~/", NS): t.type_name for t in TOPICS}
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "quasirigid_sim.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+def rosbags_read(path: Path) -> dict[str, list[tuple[int, object]]]:
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+        types = {c.topic: c.msgtype for c in reader.connections}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    return out, types, qos
+
+
+def mcap_ros2_read(path: Path) -> dict[str, list[tuple[int, object]]]:
+    from mcap_ros2.reader import read_ros2_messages
+
+    out: dict[str, list] = {}
+    for m in read_ros2_messages(str(path)):
+        out.setdefault(m.channel.topic, []).append((m.log_time_ns, m.ros_msg))
+    return out
+
+
+def check_file_format(path: Path) -> None:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        header = reader.get_header()
+        summary = reader.get_summary()
+    assert header.profile == "ros2"
+    assert summary is not None and summary.statistics.message_count > 0
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    assert all("offered_qos_profiles" in c.metadata for c in summary.channels.values())
+    assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
+    for schema in summary.schemas.values():
+        if schema.name == "geometry_msgs/msg/PoseStamped":
+            text = schema.data.decode()
+            assert "\n" + "=" * 80 + "\nMSG: std_msgs/Header\n" in text
+            assert "MSG: geometry_msgs/Quaternion" in text
+
+
+def stamp(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def test_cli_recording_decodes_with_two_readers_and_matches_the_run(tmp_path):
+    path = tmp_path / "run.mcap"
+    proc = cli("run", "--preset", "case_e", "--t-end", 20, "--dt-out", 0.05, "--mcap", path)
+    assert proc.returncode == 0, proc.stderr
+    check_file_format(path)
+    a, types, qos = rosbags_read(path)
+    b = mcap_ros2_read(path)
+    assert set(a) == set(b) == set(TYPES) - {NS + "events"}    # no event before t = 20
+    assert types == TYPES
+    assert qos[NS + "events"][0].durability.name == "TRANSIENT_LOCAL"
+    for topic in a:
+        assert len(a[topic]) == len(b[topic])
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]]
+    for topic in TYPES:
+        if topic.endswith(("events", "markers")):
+            continue
+        assert len(a[topic]) == 401, topic
+    params, _, _ = load_config(preset_path("case_e"))
+    traj = simulate(params, 20.0, 0.05).trajectory
+    poses = [m for _, m in a[NS + "pose"]]
+    q = np.array([[p.pose.orientation.w, p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z]
+                  for p in poses])
+    assert np.allclose(q, traj.quaternion, atol=1e-15)
+    assert np.allclose([stamp(p) for p in poses], traj.t, atol=1e-9)
+    assert [t for t, _ in a[NS + "pose"]] == [round(stamp(p) * 1e9) for p in poses]   # log time = sim time
+    energy = np.array([m.data for _, m in b[NS + "energy"]])
+    assert np.allclose(energy[:, 0], traj.rotational_energy, rtol=1e-14)
+    assert np.allclose(energy[:, 4], traj.dissipated_energy, rtol=1e-14)
+    moments = np.array([m.data for _, m in a[NS + "principal_moments"]])
+    assert np.allclose(moments, traj.moments, rtol=1e-14)
+
+
+def node_params(path: Path, **extra) -> dict:
+    return {"record_mcap": str(path), "real_time_factor": 5.0, **extra}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_node_recording_is_complete_after_sigint_or_sigterm(probe, start_node, tmp_path, sig):
+    from rosgraph_msgs.msg import Clock
+    from ros_support import spin_until
+
+    path = tmp_path / "node.mcap"
+    node = start_node(node_params(path))
+    got = []
+    probe.create_subscription(Clock, "/clock", got.append, 10)
+    assert spin_until(probe, lambda: len(got) > 150, 20.0, probe.executor_for_test)
+    assert node.stop(sig) == 0, node.log()
+    check_file_format(path)
+    a, types, _ = rosbags_read(path)
+    b = mcap_ros2_read(path)
+    assert types == TYPES and set(a) >= set(TYPES) - {NS + "events"}
+    counts = Counter({k: len(v) for k, v in a.items()})
+    assert counts == Counter({k: len(v) for k, v in b.items()})
+    n = counts[NS + "orientation"]
+    assert n > 150
+    for topic in ("pose", "principal_moments", "inertia", "energy", "angular_velocity", "imu"):
+        assert counts[NS + topic] == n
+    assert counts["/clock"] == n
+    # the recorded orientation is the core's trajectory at the recorded times
+    poses = [m for _, m in a[NS + "pose"]]
+    t = np.array([stamp(p) for p in poses])
+    q = np.array([[p.pose.orientation.w, p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z]
+                  for p in poses])
+    params = SimParameters(initial_rotvec=[math.pi / 2, 0, 0.01])
+    tick = 5.0 / 100.0
+    offline = simulate(params, float(t[-1]) + tick, tick).trajectory
+    idx = np.round(t / tick).astype(int)
+    assert np.max(np.abs(quaternion_to_matrix(q) - offline.rotation[idx])) < 1e-6
+
+
+@pytest.mark.ros
+def test_sigkill_leaves_a_file_decodable_up_to_the_last_second(probe, start_node, tmp_path):
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosgraph_msgs.msg import Clock
+    from ros_support import spin_until
+
+    path = tmp_path / "killed.mcap"
+    rtf = 5.0
+    node = start_node(node_params(path, real_time_factor=rtf))
+    got = []
+    probe.create_subscription(Clock, "/clock", got.append, 10)
+    assert spin_until(probe, lambda: len(got) > 300, 30.0, probe.executor_for_test)
+    last_seen = got[-1].clock.sec + 1e-9 * got[-1].clock.nanosec
+    node.proc.send_signal(signal.SIGKILL)
+    node.proc.wait(10)
+    decoded = 0
+    last_log = 0.0
+    with open(path, "rb") as fh:
+        reader = NonSeekingReader(fh, decoder_factories=[DecoderFactory()])
+        try:
+            for _, channel, message, msg in reader.iter_decoded_messages():
+                decoded += 1
+                last_log = max(last_log, message.log_time * 1e-9)
+                if channel.topic == NS + "pose":
+                    assert abs(stamp(msg) - message.log_time * 1e-9) < 1e-9
+        except (McapError, EOFError, ValueError):
+            pass   # the tail after the last flushed chunk is cut off: expected
+    subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
+    assert decoded > 1000
+    # chunks are flushed every 0.5 s of wall time: at most ~1 s of wall time lost
+    assert last_log >= last_seen - 1.0 * rtf, (last_log, last_seen)
+
+
+@pytest.mark.ros
+def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_path):
+    from rosgraph_msgs.msg import Clock
+    from ros_support import spin_until
+
+    own = tmp_path / "own.mcap"
+    rec = tmp_path / "recorder.mcap"
+    node = start_node(node_params(own))
+    recorder = start_node({"output": str(rec)}, executable="recorder_node")
+    got = []
+    probe.create_subscription(Clock, "/clock", got.append, 10)
+    assert spin_until(probe, lambda: len(got) > 50, 20.0, probe.executor_for_test)
+    # wait for the recorder to subscribe to every topic (it logs each one)
+    assert spin_until(probe, lambda: recorder.log().count("recording /") >= len(TYPES), 20.0,
+                      probe.executor_for_test), recorder.log()
+    start = len(got)
+    assert spin_until(probe, lambda: len(got) > start + 300, 30.0, probe.executor_for_test)
+    assert recorder.stop() == 0, recorder.log()
+    time.sleep(0.2)
+    assert node.stop() == 0, node.log()
+    check_file_format(rec)
+    from mcap.reader import make_reader
+
+    def raw(path):
+        out: dict[str, list] = {}
+        with open(path, "rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages():
+                out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
+        return out
+
+    mine, theirs = raw(own), raw(rec)
+    assert set(theirs) - {NS + "events"} == set(mine) - {NS + "events"} == set(TYPES) - {NS + "events"}
+    for topic, recorded in theirs.items():
+        payloads = [d for _, d in recorded]
+        reference = [d for _, d in mine[topic]]
+        if topic.endswith("events"):
+            continue
+        assert len(payloads) > (60 if topic.endswith("markers") else 250), topic
+        first = reference.index(payloads[0])
+        span = reference[first:first + len(payloads)]
+        if topic == "/clock":
+            # /clock is keep-last 1: a subscriber may miss one under load
+            assert len(set(payloads) & set(span)) >= 0.95 * len(payloads)
+            continue
+        assert payloads == span, topic            # same bytes, same order, nothing dropped
+        # log time: simulation time from /clock, within two ticks of the publisher's
+        node_times = {d: t for t, d in mine[topic]}
+        lag = np.array([(t - node_times[d]) * 1e-9 for t, d in recorded])
+        assert np.all(np.abs(lag) <= 2 * 5.0 / 100.0 + 1e-9), (topic, lag.min(), lag.max())
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "case_e.mcap"
+    proc = cli("run", "--preset", "case_e", "--t-end", 100, "--dt-out", 0.05, "--mcap", path)
+    assert proc.returncode == 0, proc.stderr
+    return path
+
+
+def rerun_cli(*args, timeout=120):
+    from quasirigid_sim.telemetry.rerun_log import viewer_binary
+
+    return subprocess.run([viewer_binary(), *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+def test_replay_rrd_passes_rerun_verify_and_has_the_entities(recording, tmp_path):
+    rrd = tmp_path / "replay.rrd"
+    proc = cli("replay", recording, "--rrd", rrd)
+    assert proc.returncode == 0, proc.stderr
+    verify = rerun_cli("rrd", "verify", rrd)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    listing = rerun_cli("rrd", "print", rrd).stdout
+    for entity in ("/world/body ", "/world/body/box", "/world/axes/e1", "/world/traces/e2/new",
+                   "/world/angular_momentum", "/plots/e1/x", "/plots/e2/z", "/plots/energy/K_rot",
+                   "/plots/energy/K_dil", "/plots/moments/M3", "/plots/inertia/I1", "/events"):
+        assert entity in listing + " ", entity
+    assert "Boxes3D:half_sizes" in listing and "Transform3D:quaternion" in listing
+    assert "TextLog:text" in listing
+
+
+def test_rerun_imports_the_raw_mcap_with_plots_and_pose(recording, tmp_path):
+    out = tmp_path / "converted.rrd"
+    proc = rerun_cli("mcap", "convert", recording, "-o", out)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    listing = rerun_cli("rrd", "print", out).stdout
+    for topic in ("energy", "principal_moments", "inertia"):
+        assert f"{NS}{topic}@Scalars:scalars" in listing, topic
+    assert f"{NS}pose@InstancePoses3D:quaternions" in listing
+
+
+def test_headless_screenshot_is_a_real_picture_that_changes_in_time(recording, tmp_path):
+    from PIL import Image
+
+    rrd = tmp_path / "replay.rrd"
+    assert cli("replay", recording, "--rrd", rrd).returncode == 0
+    shots = [tmp_path / "t10.png", tmp_path / "t90.png"]
+    proc = cli("screenshot", rrd, "--at", 10, 90, "--out", *shots, "--window-size", "960x540")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    images = [np.asarray(Image.open(s).convert("RGB"), dtype=float) for s in shots]
+    for img in images:
+        assert img.shape[0] >= 540 and img.shape[1] >= 960
+        assert img.std() > 10                                   # not blank
+        colours = np.unique(img.reshape(-1, 3).astype(int) // 16, axis=0)
+        assert len(colours) > 30                                # a picture, not a flat fill
+        # the axis colours are drawn: strong red, green and blue pixels
+        r, g, b = img[..., 0], img[..., 1], img[..., 2]
+        assert np.sum((r > 150) & (g < 90) & (b < 90)) > 200
+        assert np.sum((g > 140) & (r < 110) & (b < 110)) > 200
+        assert np.sum((b > 170) & (r < 110)) > 200
+    # the 3-D view (left half) differs between t = 10 (flipping) and t = 90 (relaxed)
+    h, w, _ = images[0].shape
+    left = (slice(int(0.1 * h), int(0.6 * h)), slice(0, int(0.55 * w)))
+    assert np.mean(np.abs(images[0][left] - images[1][left])) > 1.0
