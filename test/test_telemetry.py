@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quasirigid_sim import SimParameters, preset_path, load_config, quaternion_to_matrix, simulate
+from quasirigid_sim import SimParameters, load_config, preset_path, quaternion_to_matrix, simulate
 from quasirigid_sim.ros.messages import TOPICS
 
 NS = "/quasirigid_sim/"
@@ -109,8 +109,8 @@ def node_params(path: Path, **extra) -> dict:
 @pytest.mark.ros
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_node_recording_is_complete_after_sigint_or_sigterm(probe, start_node, tmp_path, sig):
-    from rosgraph_msgs.msg import Clock
     from ros_support import spin_until
+    from rosgraph_msgs.msg import Clock
 
     path = tmp_path / "node.mcap"
     node = start_node(node_params(path))
@@ -146,8 +146,8 @@ def test_sigkill_leaves_a_file_decodable_up_to_the_last_second(probe, start_node
     from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader
     from mcap_ros2.decoder import DecoderFactory
-    from rosgraph_msgs.msg import Clock
     from ros_support import spin_until
+    from rosgraph_msgs.msg import Clock
 
     path = tmp_path / "killed.mcap"
     rtf = 5.0
@@ -163,7 +163,8 @@ def test_sigkill_leaves_a_file_decodable_up_to_the_last_second(probe, start_node
     with open(path, "rb") as fh:
         reader = NonSeekingReader(fh, decoder_factories=[DecoderFactory()])
         try:
-            for _, channel, message, msg in reader.iter_decoded_messages():
+            # in file order: a time-ordered merge would read to the (missing) end first
+            for _, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
                 decoded += 1
                 last_log = max(last_log, message.log_time * 1e-9)
                 if channel.topic == NS + "pose":
@@ -178,8 +179,8 @@ def test_sigkill_leaves_a_file_decodable_up_to_the_last_second(probe, start_node
 
 @pytest.mark.ros
 def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_path):
-    from rosgraph_msgs.msg import Clock
     from ros_support import spin_until
+    from rosgraph_msgs.msg import Clock
 
     own = tmp_path / "own.mcap"
     rec = tmp_path / "recorder.mcap"
@@ -198,12 +199,18 @@ def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_pa
     assert node.stop() == 0, node.log()
     check_file_format(rec)
     from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from quasirigid_sim.telemetry.rerun_log import message_class
 
     def raw(path):
+        # decoded with rclpy, compared by value: CDR padding bytes are not content
+        # (rclpy's serializer leaves them uninitialised, DDS zeroes them)
         out: dict[str, list] = {}
         with open(path, "rb") as fh:
-            for _, channel, message in make_reader(fh).iter_messages():
-                out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
+            for schema, channel, message in make_reader(fh).iter_messages():
+                msg = deserialize_message(message.data, message_class(schema.name))
+                out.setdefault(channel.topic, []).append((message.log_time, msg))
         return out
 
     mine, theirs = raw(own), raw(rec)
@@ -218,12 +225,12 @@ def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_pa
         span = reference[first:first + len(payloads)]
         if topic == "/clock":
             # /clock is keep-last 1: a subscriber may miss one under load
-            assert len(set(payloads) & set(span)) >= 0.95 * len(payloads)
+            assert sum(p in span for p in payloads) >= 0.95 * len(payloads)
             continue
-        assert payloads == span, topic            # same bytes, same order, nothing dropped
+        assert payloads == span, topic            # same messages, same order, nothing dropped
         # log time: simulation time from /clock, within two ticks of the publisher's
-        node_times = {d: t for t, d in mine[topic]}
-        lag = np.array([(t - node_times[d]) * 1e-9 for t, d in recorded])
+        node_times = [t for t, _ in mine[topic]][first:first + len(payloads)]
+        lag = np.array([(t - t_node) * 1e-9 for (t, _), t_node in zip(recorded, node_times, strict=True)])
         assert np.all(np.abs(lag) <= 2 * 5.0 / 100.0 + 1e-9), (topic, lag.min(), lag.max())
 
 
@@ -241,29 +248,46 @@ def rerun_cli(*args, timeout=120):
     return subprocess.run([viewer_binary(), *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
+def entity_columns(rrd: Path) -> dict[str, set[str]]:
+    """Entity path → component columns, from `rerun rrd print` (both of its formats)."""
+    import re
+
+    out: dict[str, set[str]] = {}
+    for line in rerun_cli("rrd", "print", rrd).stdout.splitlines():
+        m = re.search(r" - (/\S*) - data columns: \[(.*)\]", line)
+        if m:
+            cols = {c.split("@", 1)[-1] for c in m.group(2).split()}
+            out.setdefault(m.group(1), set()).update(cols)
+    return out
+
+
 def test_replay_rrd_passes_rerun_verify_and_has_the_entities(recording, tmp_path):
     rrd = tmp_path / "replay.rrd"
     proc = cli("replay", recording, "--rrd", rrd)
     assert proc.returncode == 0, proc.stderr
     verify = rerun_cli("rrd", "verify", rrd)
     assert verify.returncode == 0, verify.stdout + verify.stderr
-    listing = rerun_cli("rrd", "print", rrd).stdout
-    for entity in ("/world/body ", "/world/body/box", "/world/axes/e1", "/world/traces/e2/new",
-                   "/world/angular_momentum", "/plots/e1/x", "/plots/e2/z", "/plots/energy/K_rot",
-                   "/plots/energy/K_dil", "/plots/moments/M3", "/plots/inertia/I1", "/events"):
-        assert entity in listing + " ", entity
-    assert "Boxes3D:half_sizes" in listing and "Transform3D:quaternion" in listing
-    assert "TextLog:text" in listing
+    entities = entity_columns(rrd)
+    expected = {
+        "/world/body": "Transform3D:quaternion", "/world/body/box": "Boxes3D:half_sizes",
+        "/world/axes/e1": "Arrows3D:vectors", "/world/traces/e2/new": "LineStrips3D:strips",
+        "/world/angular_momentum": "Arrows3D:vectors", "/plots/e1/x": "Scalars:scalars",
+        "/plots/e2/z": "Scalars:scalars", "/plots/energy/K_rot": "Scalars:scalars",
+        "/plots/energy/K_dil": "Scalars:scalars", "/plots/moments/M3": "Scalars:scalars",
+        "/plots/inertia/I1": "Scalars:scalars", "/events": "TextLog:text",
+    }
+    for entity, column in expected.items():
+        assert column in entities.get(entity, set()), (entity, entities.get(entity))
 
 
 def test_rerun_imports_the_raw_mcap_with_plots_and_pose(recording, tmp_path):
     out = tmp_path / "converted.rrd"
     proc = rerun_cli("mcap", "convert", recording, "-o", out)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    listing = rerun_cli("rrd", "print", out).stdout
+    entities = entity_columns(out)
     for topic in ("energy", "principal_moments", "inertia"):
-        assert f"{NS}{topic}@Scalars:scalars" in listing, topic
-    assert f"{NS}pose@InstancePoses3D:quaternions" in listing
+        assert "Scalars:scalars" in entities.get(NS + topic, set()), topic    # plotted
+    assert "InstancePoses3D:quaternions" in entities.get(NS + "pose", set())  # drawn as a pose
 
 
 def test_headless_screenshot_is_a_real_picture_that_changes_in_time(recording, tmp_path):

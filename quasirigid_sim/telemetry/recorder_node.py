@@ -10,9 +10,9 @@ when ``use_sim_time`` is true (the default here), so a recording of
 
     recorder_node --ros-args -p output:=run.mcap [-p topics:="['/quasirigid_sim/pose']"]
 
-Parameters: ``output`` (path), ``topics`` (names; empty = every topic under
-``/quasirigid_sim`` plus ``/clock``), ``discovery_timeout`` (s to wait for
-the requested topics).
+Parameters: ``output`` (path), ``topics`` (names; unset = every topic under
+``/quasirigid_sim`` plus ``/clock``; topics that appear later are picked up
+as they are discovered).
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -46,16 +48,16 @@ class RecorderNode(Node):
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
             description="topics to record; unset = every /quasirigid_sim/* topic and /clock",
             read_only=True))
-        self.declare_parameter("discovery_timeout", 10.0, ParameterDescriptor(
-            description="seconds to wait for the requested topics to appear", read_only=True))
         output = self.get_parameter("output").value
-        requested = self.get_parameter("topics").value
+        try:
+            requested = self.get_parameter("topics").value
+        except ParameterUninitializedException:
+            requested = None
         self._requested = list(requested) if requested else None
         self._writer = McapWriter(output)
-        self._subscriptions: dict[str, Any] = {}
-        self._started = self.get_clock().now()
-        self._deadline = float(self.get_parameter("discovery_timeout").value)
-        self._discover_timer = self.create_timer(0.2, self._discover)
+        self._recorded: dict[str, Any] = {}
+        # discovery runs on wall time: with use_sim_time the node clock waits for /clock
+        self._discover_timer = self.create_timer(0.2, self._discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording to {output}")
 
     @property
@@ -70,13 +72,13 @@ class RecorderNode(Node):
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscriptions or not self._wanted(topic) or not types:
+            if topic in self._recorded or not self._wanted(topic) or not types:
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
                 continue
             self._subscribe(topic, types[0], [i.qos_profile for i in infos])
-        if self._requested is not None and all(t in self._subscriptions for t in self._requested):
+        if self._requested is not None and all(t in self._recorded for t in self._requested):
             self._discover_timer.cancel()
 
     def _subscribe(self, topic: str, type_name: str, offered: list[QoSProfile]) -> None:
@@ -88,7 +90,7 @@ class RecorderNode(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
         )
         self._writer.add_channel(topic, type_name, qos_yaml(offered))
-        self._subscriptions[topic] = self.create_subscription(
+        self._recorded[topic] = self.create_subscription(
             message_class(type_name), topic, lambda data, t=topic: self._record(t, data), qos, raw=True)
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
