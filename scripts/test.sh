@@ -11,5 +11,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 scratch=$(mktemp -d /tmp/quasirigid-test.XXXXXX)
 export ROS_LOG_DIR="$scratch/ros-log" XDG_CONFIG_HOME="$scratch/config" XDG_DATA_HOME="$scratch/data"
 export RERUN_ANALYTICS=0 RERUN_TELEMETRY_ENABLED=false
+rerun_bin=$(.venv/bin/python -c 'import os, rerun_cli; print(os.path.dirname(rerun_cli.__file__))')/rerun
+"$rerun_bin" analytics disable >/dev/null 2>&1 || true
 .venv/bin/ruff check .
 .venv/bin/python -m pytest "$@"

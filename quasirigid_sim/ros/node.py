@@ -24,7 +24,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -241,9 +241,13 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args)
     node = None
     status = 0
+    # an executor of our own, shut down before the context: rclpy's global one
+    # is collected at exit and then prints a traceback from its guard condition
+    executor = SingleThreadedExecutor()
     try:
         node = SimNode()
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
@@ -256,6 +260,8 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
