@@ -118,7 +118,7 @@ def largest_rtf(probe: Probe, seconds: float) -> float:
     best = 0.0
     try:
         probe.wait_for_data()
-        for rtf in (1.0, 10.0, 100.0, 1000.0, 3000.0, 10000.0, 30000.0, 100000.0):
+        for rtf in (1.0, 10.0, 100.0, 1000.0, 3000.0, 10000.0, 30000.0, 100000.0, 300000.0, 1e6):
             probe.set("real_time_factor", rtf)
             probe.spin(0.5)
             m = measure(probe, psutil.Process(node.pid), seconds)

@@ -321,6 +321,11 @@ class Integrator:
         return i_done
 
     @property
+    def packed_parameters(self) -> np.ndarray:
+        """The parameter vector the compiled kernels read (do not modify)."""
+        return self._p
+
+    @property
     def moments(self) -> np.ndarray:
         """Current central moments M_α."""
         return self.params.rest_moments.copy() if self.params.rigid else self.y[4:7] ** 2

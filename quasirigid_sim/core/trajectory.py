@@ -50,6 +50,8 @@ class Trajectory:
     t: np.ndarray
     y: np.ndarray
     params: SimParameters
+    #: params packed for the compiled kernels, if the caller has them (the node's hot path)
+    packed: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def __len__(self) -> int:
         return self.t.size
@@ -57,7 +59,8 @@ class Trajectory:
     @cached_property
     def _derived(self) -> np.ndarray:
         # every quantity below, computed in one compiled pass over the samples
-        return derived(np.ascontiguousarray(self.y, dtype=float), pack_parameters(self.params))
+        packed = self.packed if self.packed is not None else pack_parameters(self.params)
+        return derived(np.ascontiguousarray(self.y, dtype=float), packed)
 
     @property
     def quaternion(self) -> np.ndarray:

@@ -151,9 +151,9 @@ class Sample:
 
     def is_finite(self) -> bool:
         """False if any published number would be NaN or infinite."""
-        return all(bool(np.all(np.isfinite(a))) for a in (
-            self.quaternion, self.moments, self.inertia, self.energies, self.angular_velocity,
-            self.angular_velocity_body, self.principal_axes)) and math.isfinite(self.t)
+        values = np.concatenate([self.quaternion, self.moments, self.inertia, self.energies,
+                                 self.angular_velocity, self.angular_velocity_body, self.principal_axes.ravel()])
+        return bool(np.isfinite(values).all()) and math.isfinite(self.t)
 
 
 class MessageBuilder:
@@ -181,6 +181,11 @@ class MessageBuilder:
         arrows = [_arrow(1 + a, (1.0, 0.0, 0.0), 1.5, AXIS_RGBA[a], frame_id) for a in range(3)]
         arrows.append(_arrow(4, (0.0, 0.0, 1.0), 2.0, (1.0, 0.8, 0.0, 1.0), frame_id))
         self.markers = MarkerArray(markers=[box, *arrows])
+        self.arrays = {
+            "~/principal_moments": _labelled([0.0] * 3, MOMENT_LABELS, "principal_moments"),
+            "~/inertia": _labelled([0.0] * 3, INERTIA_LABELS, "inertia"),
+            "~/energy": _labelled([0.0] * 5, ENERGY_LABELS, "energy"),
+        }
 
     def build(self, sample: Sample, with_markers: bool = True) -> dict[str, object]:
         """The message of every telemetry topic (not events) for one sample."""
@@ -196,12 +201,13 @@ class MessageBuilder:
         self.imu.orientation = orientation
         gx, gy, gz = (float(v) for v in sample.angular_velocity_body)
         self.imu.angular_velocity = Vector3(x=gx, y=gy, z=gz)
+        for name, values in (("~/principal_moments", sample.moments), ("~/inertia", sample.inertia),
+                             ("~/energy", sample.energies)):
+            self.arrays[name].data = values.tolist()
         out = {
             "~/orientation": orientation,
             "~/pose": self.pose,
-            "~/principal_moments": _labelled(sample.moments, MOMENT_LABELS, "principal_moments"),
-            "~/inertia": _labelled(sample.inertia, INERTIA_LABELS, "inertia"),
-            "~/energy": _labelled(sample.energies, ENERGY_LABELS, "energy"),
+            **self.arrays,
             "~/angular_velocity": self.omega,
             "~/imu": self.imu,
             "/clock": Clock(clock=now),

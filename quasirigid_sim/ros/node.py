@@ -203,7 +203,7 @@ class SimNode(Node):
 
     def _publish_state(self) -> None:
         integ = self._integrator
-        traj = Trajectory(np.array([integ.t]), integ.y[None, :], integ.params)
+        traj = Trajectory(np.array([integ.t]), integ.y[None, :], integ.params, integ.packed_parameters)
         sample = messages.Sample.from_trajectory(traj, 0)
         if not sample.is_finite():
             self._blow_up("a published quantity became non-finite", integ.t)

@@ -106,7 +106,7 @@ DECLARATIONS = (
     NodeParameter("publish_rate", 100.0, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
                   0.1, 1000.0),
     NodeParameter("real_time_factor", 1.0, "double", RUNTIME,
-                  "simulation time per wall time; 0 = as fast as possible", 0.0, 10000.0),
+                  "simulation time per wall time; 0 = as fast as possible", 0.0, 1e6),
     NodeParameter("frame_id", "world", "string", READ_ONLY, "lab frame of pose, markers, angular velocity"),
     NodeParameter("record_mcap", "", "string", READ_ONLY,
                   "if not empty: write every published message to this MCAP file"),
