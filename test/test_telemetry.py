@@ -315,3 +315,31 @@ def test_headless_screenshot_is_a_real_picture_that_changes_in_time(recording, t
     h, w, _ = images[0].shape
     left = (slice(int(0.1 * h), int(0.6 * h)), slice(0, int(0.55 * w)))
     assert np.mean(np.abs(images[0][left] - images[1][left])) > 1.0
+
+
+@pytest.mark.ros
+def test_node_logs_the_same_entities_live_to_rerun(probe, start_node, tmp_path):
+    from ros_support import spin_until
+    from rosgraph_msgs.msg import Clock
+
+    rrd = tmp_path / "live.rrd"
+    node = start_node({"rerun": f"save:{rrd}", "real_time_factor": 10.0})
+    got = []
+    probe.create_subscription(Clock, "/clock", got.append, 10)
+    assert spin_until(probe, lambda: len(got) > 150, 20.0, probe.executor_for_test)
+    assert node.stop() == 0, node.log()
+    verify = rerun_cli("rrd", "verify", rrd)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    entities = entity_columns(rrd)
+    for entity, column in {"/world/body": "Transform3D:quaternion", "/world/body/box": "Boxes3D:half_sizes",
+                           "/world/axes/e2": "Arrows3D:vectors", "/world/traces/e3/old": "LineStrips3D:strips",
+                           "/plots/energy/K_dil": "Scalars:scalars", "/plots/inertia/I3": "Scalars:scalars"}.items():
+        assert column in entities.get(entity, set()), (entity, entities.get(entity))
+
+
+@pytest.mark.ros
+def test_bad_rerun_spec_is_rejected_at_start(start_node, ros_domain):
+    node = start_node({"rerun": "upload:somewhere"})
+    node.proc.wait(30)
+    assert node.proc.returncode == 2, node.log()
+    assert "rerun" in node.log() and "save:PATH" in node.log()
