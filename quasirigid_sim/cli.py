@@ -52,8 +52,6 @@ def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str,
     run: dict[str, Any] = {}
     source = args.config or args.preset
     if source:
-        from .core.config import read_parameter_file
-
         values = read_parameter_file(preset_path(source))
         _, _, run = split_parameters(values)  # validates the file on its own first
     overrides = {

@@ -21,11 +21,7 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
@@ -35,9 +31,9 @@ from ..core.integrator import BlowUpError, Integrator
 from ..core.parameters import ParameterError
 from ..core.trajectory import Trajectory
 from . import messages
+from .lifecycle import RCLError, run_node
 from .parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
 
-RCLError = _rclpy.RCLError
 NODE_NAME = "quasirigid_sim"
 # parameters that the integrator takes on the very next step
 RUNTIME_MODEL_KEYS = ("d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes")
@@ -238,33 +234,7 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``ros2 run quasirigid_sim sim_node [--ros-args ...]``; exit 0 on Ctrl-C / SIGTERM."""
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    # an executor of our own, shut down before the context: rclpy's global one
-    # is collected at exit and then prints a traceback from its guard condition
-    executor = SingleThreadedExecutor()
-    try:
-        node = SimNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():
-            raise
-        # SIGTERM/SIGINT shut the context down in the middle of a publish: a clean stop
-    except (ParameterError, ParameterException) as err:
-        print(f"sim_node: error: {err}", file=sys.stderr)
-        status = 2
-    finally:
-        if node is not None:
-            node.close()
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node(SimNode, "sim_node", args)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -330,7 +329,6 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
     for rec in recs:
         send_run(rec, data, trace_every=max(1, round(0.1 / dt)))
         rec.flush()
-        rec.disconnect() if hasattr(rec, "disconnect") else None
     return target
 
 
@@ -399,7 +397,3 @@ class RerunSink:
         """Flush and end the recording."""
         self.flush()
         self.rec.flush()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    replay(Path(sys.argv[1]))

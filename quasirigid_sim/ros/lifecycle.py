@@ -1,0 +1,51 @@
+"""Run a node until Ctrl-C / SIGTERM and shut it down cleanly (exit status)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from ..core.parameters import ParameterError
+
+RCLError = _rclpy.RCLError
+
+
+def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None = None) -> int:
+    """Spin the node ``make_node()`` builds; 0 on Ctrl-C / SIGTERM, 2 on bad parameters.
+
+    The node's ``close()`` runs before it is destroyed (recordings are finished
+    there). The executor is our own and is shut down before the context:
+    rclpy's global one is collected at exit and then prints a traceback from
+    its guard condition.
+    """
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    executor = SingleThreadedExecutor()
+    try:
+        node = make_node()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # the signal shut the context down in the middle of a publish: a clean stop
+    except (ParameterError, ParameterException) as err:
+        print(f"{program}: error: {err}", file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            node.close()
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
