@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from .core.config import ConfigError, preset_path, split_parameters
+from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from .core.parameters import ParameterError, SimParameters
 
 DEFAULT_T_END = 300.0
