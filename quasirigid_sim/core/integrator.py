@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
-from .equations import N_STATE, P_MOMENT_LIMIT, QUAT, initial_state, moment_bound, pack_parameters, rhs
+from .equations import N_STATE, P_MOMENT_LIMIT, initial_state, moment_bound, pack_parameters, rhs
 from .parameters import SimParameters
 
 _N_STAGES = _dop.N_STAGES
@@ -324,16 +324,6 @@ class Integrator:
     def packed_parameters(self) -> np.ndarray:
         """The parameter vector the compiled kernels read (do not modify)."""
         return self._p
-
-    @property
-    def moments(self) -> np.ndarray:
-        """Current central moments M_α."""
-        return self.params.rest_moments.copy() if self.params.rigid else self.y[4:7] ** 2
-
-    @property
-    def quaternion(self) -> np.ndarray:
-        """Current unit quaternion body → lab (w, x, y, z)."""
-        return self.y[QUAT].copy()
 
 
 _REASONS = {

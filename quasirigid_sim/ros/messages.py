@@ -65,7 +65,6 @@ TOPICS = (
     Topic("~/events", String, EVENTS_QOS, "JSON: flip, relaxed, blow_up, reset"),
     Topic("/clock", Clock, CLOCK_QOS, "simulation time"),
 )
-TOPIC_BY_NAME = {t.name: t for t in TOPICS}
 
 #: markers are for eyes: at most this many per second of wall time
 MARKER_RATE = 25.0
@@ -81,11 +80,6 @@ def stamp(t: float) -> Time:
     """Simulation time in seconds as builtin_interfaces/Time."""
     ns = int(round(t * 1e9))
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def stamp_ns(t: float) -> int:
-    """Simulation time in integer nanoseconds (MCAP log/publish time)."""
-    return int(round(t * 1e9))
 
 
 def _labelled(values, labels: tuple[str, ...], name: str) -> Float64MultiArray:

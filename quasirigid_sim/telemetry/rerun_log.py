@@ -289,7 +289,7 @@ def viewer_binary() -> str:
 
 
 def spawn_viewer(port: int = 9876) -> subprocess.Popen:
-    """A local viewer bound to 127.0.0.1 only (rr.spawn would bind 0.0.0.0)."""
+    """A local viewer bound to 127.0.0.1 only (rr.spawn would listen on every interface)."""
     _disable_analytics()
     proc = subprocess.Popen([viewer_binary(), "--bind", "127.0.0.1", "--port", str(port)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
