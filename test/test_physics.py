@@ -229,3 +229,12 @@ def test_sample_times_end_on_t_end_even_when_rounding_overshoots(case_params, t_
     traj = simulate(case_params("e"), t_end, dt_out).trajectory
     assert traj.t[-1] <= t_end
     assert traj.t[-1] == pytest.approx(dt_out * np.floor(t_end / dt_out + 1e-9), abs=1e-12)
+
+
+def test_set_parameters_changes_only_d_gamma_sigma(case_params):
+    integ = Integrator(case_params("e"))
+    integ.advance(1.0)
+    integ.set_parameters(case_params("e", model="euler", d=0.3, rtol=1e-6, rest_moments=[1, 2, 3]))
+    assert integ.params.model == "dissipative" and integ.params.rtol == 1e-10
+    assert np.allclose(integ.params.rest_moments, [1 / 16, 1 / 4, 1])
+    assert np.allclose(integ.params.d, 0.3)

@@ -256,15 +256,12 @@ class Integrator:
         self.failure: BlowUpError | None = None
 
     def set_parameters(self, params: SimParameters) -> None:
-        """Use new parameters from the next step on (the state is kept).
+        """Take d, γ and Σ of ``params`` from the next step on (the state is kept).
 
-        Only the dissipation and elasticity (d, γ, Σ), tolerances and the model
-        take effect here; the body, S and the initial state apply at reset().
+        Everything else (model, body, S, initial state, tolerances) stays as it
+        is until a new Integrator is made: those define the run, not its course.
         """
-        self.params = dataclasses.replace(
-            self.params, model=params.model, d=params.d, gamma=params.gamma,
-            sigma=params.sigma, rtol=params.rtol, atol=params.atol,
-        )
+        self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma)
         self._load_parameters()
 
     def _load_parameters(self) -> None:
