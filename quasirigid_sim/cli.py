@@ -49,11 +49,10 @@ def _vec_arg(name: str, values: list[float] | None) -> Any:
 def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str, Any]]:
     """Parameters from ``--config``/``--preset`` overlaid with the flags."""
     values: dict[str, Any] = {}
-    run: dict[str, Any] = {}
     source = args.config or args.preset
     if source:
         values = read_parameter_file(preset_path(source))
-        _, _, run = split_parameters(values)  # validates the file on its own first
+        split_parameters(values)  # the file must be valid on its own, flags or not
     overrides = {
         "model": args.model,
         "d": _axis_arg("d", args.d),
@@ -80,8 +79,7 @@ def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str,
         if key == "rest_moments":
             values.pop("box_sides", None)
         values[key] = value
-    params, _, file_run = split_parameters(values)
-    run = {**run, **file_run}
+    params, _, run = split_parameters(values)
     return params, run
 
 

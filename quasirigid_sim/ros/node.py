@@ -28,7 +28,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from ..core.analysis import Event, EventDetector
 from ..core.integrator import BlowUpError, Integrator
-from ..core.parameters import ParameterError
+from ..core.parameters import ParameterError, SimParameters
 from ..core.trajectory import Trajectory
 from . import messages
 from .lifecycle import RCLError, run_node
@@ -47,18 +47,17 @@ class SimNode(Node):
         for decl in DECLARATIONS:
             self.declare_parameter(decl.name, decl.default, decl.descriptor())
         self._values = {d.name: check_type(d, self.get_parameter(d.name)) for d in DECLARATIONS}
-        self._params = validate_values(self._values)       # ParameterError → main() exits 2
+        self._integrator = Integrator(validate_values(self._values))  # ParameterError → exit 2
         self._rate = float(self._values["publish_rate"])
         self._frame_id = str(self._values["frame_id"])
         self._real_time_factor = float(self._values["real_time_factor"])
         self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
-                            for t in messages.TOPICS}
+                                  for t in messages.TOPICS}
         self.sinks: list[Any] = []   # telemetry writers: write(topic_name, msg, t)
         self._open_sinks()
         self._builder = messages.MessageBuilder(self._frame_id)
         self._ticks = 0
         self._marker_every = max(1, round(self._rate / messages.MARKER_RATE))
-        self._integrator = Integrator(self._params)
         self._detector = EventDetector()
         self._paused = False
         self._failed: BlowUpError | None = None
@@ -68,9 +67,10 @@ class SimNode(Node):
         self.create_service(SetBool, "~/pause", self._on_pause)
         self._lock = threading.RLock()
         self._stop = threading.Event()
+        params = self.params
         self.get_logger().info(
-            f"simulating {self._params.model} model, d = {self._params.d.tolist()}, "
-            f"gamma = {self._params.gamma.tolist()}, sigma = {self._params.sigma.tolist()} "
+            f"simulating {params.model} model, d = {params.d.tolist()}, "
+            f"gamma = {params.gamma.tolist()}, sigma = {params.sigma.tolist()} "
             f"at {self._rate:g} Hz, real_time_factor {self._real_time_factor:g}")
         self._publish_state()
         self._thread = threading.Thread(target=self._run, name="sim_loop", daemon=True)
@@ -88,9 +88,9 @@ class SimNode(Node):
         if spec and spec != "off":
             from ..telemetry.rerun_log import RerunSink
 
-            s = self._params.angular_momentum
+            s = self.params.angular_momentum
             try:
-                self.sinks.append(RerunSink(spec, self._params.mass, s / float(np.linalg.norm(s))))
+                self.sinks.append(RerunSink(spec, self.params.mass, s / float(np.linalg.norm(s))))
             except ValueError as err:
                 raise ParameterError("rerun", spec, "off | save:PATH.rrd | connect:ADDRESS") from err
             self.get_logger().info(f"rerun: {spec}")
@@ -121,7 +121,6 @@ class SimNode(Node):
             self._real_time_factor = float(self._values["real_time_factor"])
         if names & set(RUNTIME_MODEL_KEYS):
             self._integrator.set_parameters(validate_values(self._values))
-            self._params = self._integrator.params
         pending = [n for n in names if DECLARATION_BY_NAME[n].applies != RUNTIME]
         if pending:
             self.get_logger().info(f"{', '.join(sorted(pending))} will apply at the next ~/reset")
@@ -132,14 +131,13 @@ class SimNode(Node):
             return self._reset_locked(response)
 
     def _reset_locked(self, response: Trigger.Response) -> Trigger.Response:
-        self._params = validate_values(self._values)
-        self._integrator = Integrator(self._params)
+        self._integrator = Integrator(validate_values(self._values))
         self._detector.reset()
         self._failed = None
         self._publish_event(Event("reset", 0.0))
         self._publish_state()
         response.success = True
-        response.message = f"reset to t = 0 ({self._params.model}, d = {self._params.d.tolist()})"
+        response.message = f"reset to t = 0 ({self.params.model}, d = {self.params.d.tolist()})"
         return response
 
     def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
@@ -151,9 +149,9 @@ class SimNode(Node):
 
     # --- stepping --------------------------------------------------------
     @property
-    def sim_time(self) -> float:
-        """Current simulation time."""
-        return self._integrator.t
+    def params(self) -> SimParameters:
+        """The parameters the simulation runs with now."""
+        return self._integrator.params
 
     def _run(self) -> None:
         period = 1.0 / self._rate

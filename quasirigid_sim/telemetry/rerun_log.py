@@ -41,6 +41,8 @@ S_COLOUR = (255, 200, 0)
 TRACE_SPAN = 12.0
 TRACE_POINTS = 240
 TRACE_ALPHAS = (50, 120, 255)
+#: ticks the live sink keeps for the traces (12 time units at 100 Hz and rtf ≥ 1.25)
+TRACE_HISTORY = 960
 DEFAULT_GRPC = "rerun+http://127.0.0.1:9876/proxy"
 #: the box is drawn at this fraction of its size (sides a_α = √(12 M_α/m))
 BOX_SCALE = 0.3
@@ -378,7 +380,7 @@ class RerunSink:
         rows = self._rows
         if not rows["t"] and not self._events:
             return
-        history = self._history[-TRACE_POINTS:]
+        history = self._history
         t = np.array([h[0] for h in history] + rows["t"])
         q = np.array([h[1] for h in history] + rows["q"]).reshape(-1, 4)
         new = len(rows["t"])
@@ -386,8 +388,9 @@ class RerunSink:
                        np.array([h[3] for h in history] + rows["i"]).reshape(-1, 3),
                        np.array([h[4] for h in history] + rows["e"]).reshape(-1, 5),
                        self.s_hat, self.mass, self._events)
+        # ticks kept only to draw the traces of the next rows
         self._history = (history + list(zip(rows["t"], rows["q"], rows["m"], rows["i"], rows["e"],
-                                            strict=True)))[-TRACE_POINTS * 4:]
+                                            strict=True)))[-TRACE_HISTORY:]
         send_run(self.rec, data, static=not self._static_sent, log_from=len(t) - new)
         self._static_sent = True
         self._rows = {k: [] for k in rows}
