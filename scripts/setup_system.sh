@@ -5,6 +5,11 @@ set -euo pipefail
 if dpkg -s mesa-vulkan-drivers libvulkan1 >/dev/null 2>&1; then
   exit 0
 fi
+if [ "$(id -u)" != 0 ] && ! command -v sudo >/dev/null; then
+  echo "setup_system: need root for apt-get install mesa-vulkan-drivers libvulkan1 (headless screenshots)" >&2
+  exit 1
+fi
+sudo=""; [ "$(id -u)" = 0 ] || sudo=sudo
 export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq
-apt-get install -y -qq --no-install-recommends mesa-vulkan-drivers libvulkan1 >/dev/null
+$sudo apt-get update -qq
+$sudo apt-get install -y -qq --no-install-recommends mesa-vulkan-drivers libvulkan1 >/dev/null

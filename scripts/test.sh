@@ -5,6 +5,8 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")/.." && pwd)
 cd "$here"
 [ -x .venv/bin/python ] || bash scripts/setup_venv.sh
+# Mesa's Vulkan for the headless screenshot tests (apt, once; a no-op when present).
+bash scripts/setup_system.sh
 # DDS stays on this machine; the ROS test fixtures also pick a private domain.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 # Logs and rerun's config in a throw-away place, rerun analytics off.
