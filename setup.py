@@ -19,6 +19,7 @@ setup(
     install_requires=["setuptools", "numpy", "scipy", "numba", "PyYAML", "matplotlib"],
     extras_require={
         "telemetry": ["mcap", "mcap-ros2-support", "rerun-sdk==0.41.*"],
+        "sweep": ["dask[distributed]", "xarray", "zarr"],
         "ros-wheels": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
         "test": ["pytest", "hypothesis", "mujoco", "rosbags"],
     },

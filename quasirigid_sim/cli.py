@@ -1,4 +1,4 @@
-"""Command line: ``quasirigid-sim run | paper | replay | screenshot``.
+"""Command line: ``quasirigid-sim run | paper | replay | screenshot | sweep | sweep-plot``.
 
 Offline use of the core (and of the telemetry writers); no ROS needed.
 Bad input prints one line naming the parameter and its allowed range and
@@ -17,6 +17,7 @@ from typing import Any
 from . import __version__
 from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from .core.parameters import ParameterError, SimParameters
+from .sweep.spec import SpecError
 
 DEFAULT_T_END = 300.0
 DEFAULT_DT_OUT = 0.05
@@ -147,6 +148,27 @@ def make_parser() -> argparse.ArgumentParser:
                         help="also show it in a local rerun viewer bound to 127.0.0.1")
     replay.add_argument("--until", type=float, metavar="T", help="only simulation times ≤ T")
 
+    sweep = sub.add_parser("sweep", help="a sweep over parameter space into a Zarr store", description=(
+        "Run every point of SPEC.yaml (a grid or a random design around a base preset) with the "
+        "batched core and write the summaries (verdict, flips, relaxation time, tail rate, final "
+        "state, dissipated energies) as an xarray Dataset to RESULTS.zarr, chunk by chunk. "
+        "Default: every local core, no Dask; --workers N: a Dask LocalCluster; --scheduler: an "
+        "existing Dask cluster."))
+    sweep.add_argument("spec", metavar="SPEC.yaml")
+    sweep.add_argument("--out", required=True, metavar="RESULTS.zarr", help="Zarr store to write")
+    sweep.add_argument("--resume", action="store_true",
+                       help="continue RESULTS.zarr after a crash: skip the chunks already stored")
+    sweep.add_argument("--workers", type=int, metavar="N", help="start a Dask LocalCluster of N processes")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at tcp://HOST:PORT")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    splot = sub.add_parser("sweep-plot", help="maps of a sweep and its tail rate against the linear theory",
+                           description="Relaxation time and tail-rate maps over two grid axes with the "
+                           "verdicts marked, and fitted tail rates against docs/physics.md's theory.")
+    splot.add_argument("store", metavar="RESULTS.zarr")
+    splot.add_argument("--x", required=True, help="grid axis on the x axis (e.g. d)")
+    splot.add_argument("--y", required=True, help="grid axis on the y axis (e.g. gamma)")
+    splot.add_argument("--out", required=True, metavar="PNG")
+
     shot = sub.add_parser("screenshot", help="headless PNGs of a .rrd at given simulation times",
                           description="Needs Mesa's Vulkan (scripts/setup_system.sh).")
     shot.add_argument("rrd", metavar="FILE.rrd")
@@ -241,14 +263,46 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``quasirigid-sim sweep``."""
+    from .sweep import load_spec, run_sweep
+
+    spec = load_spec(args.spec)
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError("workers", args.workers, "an integer ≥ 1")
+    if args.workers and args.scheduler:
+        raise ParameterError("scheduler", args.scheduler, "not together with --workers")
+    out = Path(args.out)
+    if out.exists() and not args.resume:
+        raise ParameterError("out", args.out, "a path that does not exist yet (or --resume to continue it)")
+    if not out.parent.is_dir():
+        raise ParameterError("out", args.out, "a path in an existing directory")
+    figures = run_sweep(spec, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler,
+                        progress=False if args.no_progress else None)
+    print(f"wrote {out}: {figures['points']} points, {figures['chunks_run']} chunks run "
+          f"in {figures['seconds']:.1f} s")
+    return 0
+
+
+def cmd_sweep_plot(args: argparse.Namespace) -> int:
+    """``quasirigid-sim sweep-plot``."""
+    from .sweep.plot import plot_sweep
+
+    if not Path(args.store).is_dir():
+        raise ParameterError("store", args.store, "an existing sweep store (RESULTS.zarr)")
+    print(f"wrote {plot_sweep(Path(args.store), args.x, args.y, Path(args.out))}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = make_parser()
     try:
         args = parser.parse_args(argv)
-        commands = {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay, "screenshot": cmd_screenshot}
+        commands = {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay, "screenshot": cmd_screenshot,
+                    "sweep": cmd_sweep, "sweep-plot": cmd_sweep_plot}
         return commands[args.command](args)
-    except (UsageError, ParameterError, ConfigError) as err:
+    except (UsageError, ParameterError, ConfigError, SpecError) as err:
         print(f"quasirigid-sim: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

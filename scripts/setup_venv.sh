@@ -10,7 +10,7 @@ if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --upgrade pip 2>/dev/null || true
-reqs=(-r "$here/requirements/core.txt" -r "$here/requirements/test.txt")
+reqs=(-r "$here/requirements/core.txt" -r "$here/requirements/sweep.txt" -r "$here/requirements/test.txt")
 if [ "${QUASIRIGID_NO_ROS_WHEELS:-0}" != 1 ]; then
   reqs+=(-r "$here/requirements/ros-wheels.txt")
 fi

@@ -16,6 +16,7 @@ from quasirigid_sim import (
     centrifugal_equilibrium,
     simulate,
 )
+from quasirigid_sim.core.dop853 import SolverStatus
 from quasirigid_sim.core.equations import initial_state, pack_parameters, rhs
 
 
@@ -198,15 +199,16 @@ def test_moments_respect_the_energy_bound(case_params):
         assert np.all(np.abs(traj.moments - params.rest_moments) <= bound)
 
 
-def test_runaway_spin_is_a_typed_blow_up_and_no_nan_is_returned():
+def test_step_limit_is_its_own_status_not_a_blow_up_and_no_nan_is_returned():
     params = SimParameters(angular_momentum=[0, 0, 1e8], initial_rotvec=[np.pi / 2, 0, 0.01])
     result = simulate(params, 10.0, 0.1)
     assert result.blow_up is not None
-    assert "steps" in result.blow_up.reason
+    assert result.blow_up.status == SolverStatus.MAX_STEPS
+    assert "step limit" in result.blow_up.reason and "not a blow-up" in result.blow_up.reason
     assert np.all(np.isfinite(result.trajectory.y))
     summary = result.summary()
-    assert summary.verdict == "blew_up"
-    assert any(ev.kind == "blow_up" for ev in summary.events)
+    assert summary.verdict == "unfinished"
+    assert [ev.kind for ev in summary.events if ev.kind in ("blow_up", "step_limit")] == ["step_limit"]
     # the integrator stays failed until reset, then runs again
     integ = Integrator(params)
     with pytest.raises(BlowUpError):

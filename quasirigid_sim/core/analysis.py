@@ -16,16 +16,25 @@ tick); :func:`analyse` runs the same detector over a whole trajectory.
 from __future__ import annotations
 
 import dataclasses
-import math
+import enum
 
 import numpy as np
 
+from . import summary as kernels
+from .dop853 import SolverStatus
+from .equations import pack_parameters
+from .summary import DetectorSettings, TailFit, Verdict
 from .trajectory import Trajectory
 
-VERDICT_FLIPPING = "flipping"
-VERDICT_RELAXED = "relaxed"
-VERDICT_BLEW_UP = "blew_up"
-VERDICT_STEADY = "steady"  # neither flipping nor relaxed (e.g. a stable minor-axis spin)
+
+class EventKind(str, enum.Enum):
+    """Kinds of event on ``~/events`` and in a run's event list."""
+
+    FLIP = "flip"
+    RELAXED = "relaxed"
+    BLOW_UP = "blow_up"
+    STEP_LIMIT = "step_limit"
+    RESET = "reset"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,28 +45,19 @@ class Event:
     reverse), ``relaxed`` or ``blow_up`` (with ``reason``).
     """
 
-    kind: str
+    kind: EventKind
     t: float
     direction: int = 0
     reason: str = ""
 
     def as_dict(self) -> dict:
         """JSON-ready form, as published on ``~/events``."""
-        out: dict = {"event": self.kind, "time": self.t}
-        if self.kind == "flip":
+        out: dict = {"event": EventKind(self.kind).value, "time": self.t}
+        if self.kind == EventKind.FLIP:
             out["direction"] = "+" if self.direction > 0 else "-"
         if self.reason:
             out["reason"] = self.reason
         return out
-
-
-@dataclasses.dataclass
-class DetectorSettings:
-    """Thresholds of the flip and relaxation criteria."""
-
-    flip_threshold: float = 0.5
-    relaxed_angle: float = math.radians(5.0)
-    hold_time: float = 20.0
 
 
 class EventDetector:
@@ -88,14 +88,14 @@ class EventDetector:
         if pole:
             if self._pole and pole != self._pole:
                 when = self._zero_crossing if self._zero_crossing is not None else t
-                events.append(Event("flip", when, direction=pole))
+                events.append(Event(EventKind.FLIP, when, direction=pole))
             self._pole = pole
         if precession_angle < self.settings.relaxed_angle:
             if self.below_since is None:
                 self.below_since = t
             if not self.relaxed and t - self.below_since >= self.settings.hold_time:
                 self.relaxed = True
-                events.append(Event("relaxed", self.below_since))
+                events.append(Event(EventKind.RELAXED, self.below_since))
         else:
             self.below_since = None
             self.relaxed = False
@@ -104,22 +104,66 @@ class EventDetector:
 
 @dataclasses.dataclass
 class RunSummary:
-    """What a run did: verdict, flips, relaxation, final state."""
+    """What a run did: verdict, flips, relaxation, tail rate, final state.
 
-    verdict: str
+    ``row`` is the summary row of :mod:`.summary` (the same numbers a sweep
+    stores for one point); the fields below are read from it.
+    """
+
+    row: np.ndarray
     flip_times: list[float]
-    relaxation_time: float | None
     events: list[Event]
-    t_end: float
-    final_moments: np.ndarray
-    final_inertia: np.ndarray
-    final_energies: dict[str, float]
     blow_up: str | None = None
+
+    @property
+    def verdict(self) -> str:
+        """flipping | relaxed | precessing | intermediate | minor_axis | blew_up | unfinished."""
+        return Verdict(int(self.row[kernels.S_VERDICT])).label
 
     @property
     def flip_count(self) -> int:
         """Number of flips."""
-        return len(self.flip_times)
+        return int(self.row[kernels.S_FLIPS])
+
+    @property
+    def relaxation_time(self) -> float | None:
+        """When the precession angle went below the threshold for good (None if not relaxed)."""
+        value = float(self.row[kernels.S_RELAXATION_TIME])
+        return None if np.isnan(value) else value
+
+    @property
+    def tail_rate(self) -> float:
+        """Fitted tail relaxation rate (1/time), NaN unless :attr:`tail_fit` is OK."""
+        return float(self.row[kernels.S_TAIL_RATE])
+
+    @property
+    def tail_fit(self) -> TailFit:
+        """Whether the tail rate was fitted, and if not why."""
+        return TailFit(int(self.row[kernels.S_TAIL_FIT]))
+
+    @property
+    def t_end(self) -> float:
+        """Time of the last sample."""
+        return float(self.row[kernels.S_T_FINAL])
+
+    @property
+    def final_moments(self) -> np.ndarray:
+        """M at the end."""
+        return self.row[kernels.S_MOMENTS_0:kernels.S_MOMENTS_0 + 3]
+
+    @property
+    def final_inertia(self) -> np.ndarray:
+        """I at the end."""
+        return self.row[kernels.S_INERTIA_0:kernels.S_INERTIA_0 + 3]
+
+    @property
+    def final_energies(self) -> dict[str, float]:
+        """K_rot, K_dil, V_el, E_mech and E_dissipated at the end."""
+        r = self.row
+        k_rot, k_dil, v_el = (float(r[k]) for k in (kernels.S_K_ROT, kernels.S_K_DIL, kernels.S_V_EL))
+        dissipated = float(r[kernels.S_E_DIFFUSION] + r[kernels.S_E_FRICTION])
+        return {"K_rot": k_rot, "K_dil": k_dil, "V_el": v_el, "E_mech": k_rot + k_dil + v_el,
+                "E_dissipated": dissipated}
 
     def as_text(self) -> str:
         """Multi-line human summary, as printed by the CLI."""
@@ -129,6 +173,10 @@ class RunSummary:
         lines.append(f"flips: {self.flip_count}" + (f" at t = {shown}{more}" if self.flip_times else ""))
         lines.append("relaxation time: " + ("-" if self.relaxation_time is None
                                             else f"{self.relaxation_time:.2f}"))
+        rate = (f"{self.tail_rate:.6g} /time" if self.tail_fit == TailFit.OK
+                else f"- ({self.tail_fit.label})")
+        lines.append(f"tail relaxation rate: {rate}; final precession angle "
+                     f"{np.degrees(self.row[kernels.S_PRECESSION_ANGLE]):.4g} deg")
         e = self.final_energies
         lines.append(f"final (t = {self.t_end:g}): " + ", ".join(f"{k} = {v:.10g}" for k, v in e.items()))
         lines.append("final moments M = " + np.array2string(self.final_moments, precision=6)
@@ -147,31 +195,36 @@ def detect_events(traj: Trajectory, settings: DetectorSettings | None = None) ->
     return events, detector
 
 
+def summary_row(traj: Trajectory, settings: DetectorSettings | None = None,
+                status: SolverStatus = SolverStatus.OK, nsteps: int = 0, nfev: int = 0) -> np.ndarray:
+    """The summary row of a stored run (the numbers a sweep gives for it)."""
+    g = (settings or DetectorSettings()).as_array()
+    p = pack_parameters(traj.params)
+    ys = np.ascontiguousarray(traj.y, dtype=float)
+    observer = kernels.new_observer()
+    kernels.observe_all(observer, np.ascontiguousarray(traj.t, dtype=float), ys, p, g)
+    row = np.empty(kernels.N_SUMMARY)
+    kernels.finish(observer, float(traj.t[-1]), ys[-1], p, g, int(status), nsteps, nfev, row)
+    return row
+
+
 def analyse(traj: Trajectory, settings: DetectorSettings | None = None,
-            blow_up: str | None = None) -> RunSummary:
-    """Verdict, flip times and relaxation time of a sampled run."""
-    events, detector = detect_events(traj, settings)
-    flips = [ev.t for ev in events if ev.kind == "flip"]
-    relaxation = detector.below_since if detector.relaxed else None
+            blow_up: str | None = None, status: SolverStatus | None = None,
+            nsteps: int = 0, nfev: int = 0) -> RunSummary:
+    """Verdict, flip times, relaxation time and tail rate of a sampled run.
+
+    ``blow_up`` is the reason a run stopped early; ``status`` the solver's
+    (NONFINITE if a reason is given without one).
+    """
+    if status is None:
+        status = SolverStatus.NONFINITE if blow_up else SolverStatus.OK
+    events, _ = detect_events(traj, settings)
+    flips = [ev.t for ev in events if ev.kind == EventKind.FLIP]
     if blow_up:
-        verdict = VERDICT_BLEW_UP
-        events.append(Event("blow_up", float(traj.t[-1]), reason=blow_up))
-    elif relaxation is not None:
-        verdict = VERDICT_RELAXED
-    elif flips:
-        verdict = VERDICT_FLIPPING
-    else:
-        verdict = VERDICT_STEADY
-    last = traj.last()
-    energies = {
-        "K_rot": float(last.rotational_energy[0]),
-        "K_dil": float(last.dilational_energy[0]),
-        "V_el": float(last.elastic_energy[0]),
-        "E_mech": float(last.mechanical_energy[0]),
-        "E_dissipated": float(last.dissipated_energy[0]),
-    }
-    return RunSummary(verdict, flips, relaxation, events, float(traj.t[-1]),
-                      last.moments[0], last.inertia[0], energies, blow_up)
+        kind = EventKind.STEP_LIMIT if status == SolverStatus.MAX_STEPS else EventKind.BLOW_UP
+        events.append(Event(kind, float(traj.t[-1]), reason=blow_up))
+    row = summary_row(traj, settings, status, nsteps, nfev)
+    return RunSummary(row, flips, events, blow_up)
 
 
 def centrifugal_equilibrium(params, tol: float = 1e-14) -> tuple[np.ndarray, float]:
@@ -190,3 +243,23 @@ def centrifugal_equilibrium(params, tol: float = 1e-14) -> tuple[np.ndarray, flo
             return new, s / (4.0 * (new[1] + new[2]))
         moments = new
     raise RuntimeError("centrifugal fixed point did not converge")
+
+
+def linear_tail_rate(params) -> float:
+    """Decay rate of the precession amplitude near steady spin about e₁ (docs/physics.md).
+
+    Linearising the orientation equation about s = (|S|, 0, 0) with the
+    relaxed inertia I (:func:`centrifugal_equilibrium`), a = 1/I₂ − 1/I₁ and
+    b = 1/I₃ − 1/I₁, the small components (s₂, s₃) obey
+    d/dt (s₂, s₃) = [[−d₃ S² a, −S b], [S a, −d₂ S² b]] (s₂, s₃);
+    the rate is −(largest real part of its eigenvalues). It depends on |S|,
+    I and d₂, d₃ only: not on d₁, γ, nor (but through I) Σ.
+    """
+    moments, _ = centrifugal_equilibrium(params)
+    inertia = 4.0 * (moments.sum() - moments)
+    s = float(np.linalg.norm(params.angular_momentum))
+    d = np.zeros(3) if params.rigid else params.d
+    a = 1.0 / inertia[1] - 1.0 / inertia[0]
+    b = 1.0 / inertia[2] - 1.0 / inertia[0]
+    matrix = np.array([[-d[2] * s * s * a, -s * b], [s * a, -d[1] * s * s * b]])
+    return float(-np.max(np.linalg.eigvals(matrix).real))

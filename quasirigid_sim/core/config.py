@@ -7,6 +7,7 @@ Keys that only the node uses are accepted here and returned apart.
 from __future__ import annotations
 
 import os
+import re
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +23,22 @@ NODE_KEYS = ("publish_rate", "real_time_factor", "record_mcap", "rerun", "frame_
 RUN_KEYS = ("t_end", "dt_out")
 
 
+class RosYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with ROS's number rules: ``1e-3`` is a float (YAML 1.1 says string)."""
+
+
+RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str):
+    """Parse YAML text by the rules ROS 2 parameter files follow."""
+    return yaml.load(text, Loader=RosYamlLoader)
+
+
 class ConfigError(ParameterError):
     """A parameter file cannot be read or has the wrong shape."""
 
@@ -29,13 +46,18 @@ class ConfigError(ParameterError):
 def read_parameter_file(path: str | Path) -> dict[str, Any]:
     """Flat ``ros__parameters`` mapping of the first node entry of a file."""
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_bytes().decode("utf-8")
     except OSError as err:
         raise ConfigError("config", str(path), f"a readable YAML file ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError("config", str(path), "a UTF-8 text file") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
     except yaml.YAMLError as err:
-        raise ConfigError("config", str(path), f"valid YAML ({err})") from None
+        mark = getattr(err, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        problem = getattr(err, "problem", None) or "syntax error"
+        raise ConfigError("config", str(path), f"valid YAML: {problem}{where}") from None
     shape = "a mapping '<node or /**>: {ros__parameters: {...}}'"
     if not isinstance(doc, Mapping) or not doc:
         raise ConfigError("config", str(path), shape)

@@ -1,15 +1,10 @@
 """Right-hand side of the dissipative Euler equations (compiled) and energies.
 
-State layout (12 numbers), chosen to remove the two singularities of the
-source's variables (MODEL.md, hazards 1 and 2):
-
-* ``y[0:4]``  unit quaternion (w, x, y, z) of Q, body → lab. Regular
-  everywhere, unlike the rotation vector Λ at |Λ| = 2π.
-* ``y[4:7]``  shape coordinates r_α with M_α = r_α²; regular at M_α → 0,
-  where ν = Π/M is singular.
-* ``y[7:10]`` v_α = dr_α/dt, so Π_α = 2 r_α v_α and K_dil = 2 Σ v_α².
-* ``y[10]``   energy dissipated by orientational diffusion, ∫ (Ω×S)ᵀD(Ω×S) dt
-* ``y[11]``   energy dissipated by dilational friction, ∫ Σ γ_α Π_α²/M_α dt
+The state removes the two singularities of the source's variables
+(docs/physics.md, "Numerical hazards"): a unit quaternion instead of the
+rotation vector Λ (singular at |Λ| = 2π), and shape coordinates r_α = √M_α
+instead of (M, Π) (ν = Π/M is singular at M_α → 0). The layout of the state
+and parameter vectors is in :mod:`.layout`.
 
 Everything is computed in the principal (body) frame: with s = Qᵀ S,
 Ω_p = s / I, the body-frame angular velocity of the principal axes is
@@ -18,25 +13,50 @@ Everything is computed in the principal (body) frame: with s = Qᵀ S,
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from ._compiled import kernel
+from .layout import (
+    D_E_DISS,
+    D_E_MECH,
+    D_INERTIA_0,
+    D_K_DIL,
+    D_K_ROT,
+    D_MOMENTS_0,
+    D_OMEGA_BODY_0,
+    D_OMEGA_LAB_0,
+    D_PI_0,
+    D_QUAT_0,
+    D_RATE_DIFFUSION,
+    D_RATE_FRICTION,
+    D_ROTATION_0,
+    D_S_BODY_0,
+    D_SPIN_BODY_0,
+    D_SPIN_LAB_0,
+    D_V_EL,
+    E_DIFFUSION,
+    E_FRICTION,
+    N_DERIVED,
+    N_PARAMS,
+    N_STATE,
+    P_D,
+    P_GAMMA,
+    P_MOMENT_LIMIT,
+    P_REST,
+    P_RIGID,
+    P_S,
+    P_SIGMA,
+    QUAT,
+    SHAPE,
+    SHAPE_0,
+    SHAPE_RATE,
+    SHAPE_RATE_0,
+)
 from .parameters import SimParameters
-
-N_STATE = 12
-QUAT = slice(0, 4)
-SHAPE = slice(4, 7)
-SHAPE_RATE = slice(7, 10)
-E_DIFFUSION = 10
-E_FRICTION = 11
-
-# Layout of the flat parameter vector handed to compiled code.
-P_D, P_GAMMA, P_SIGMA, P_REST, P_S, P_RIGID, P_MOMENT_LIMIT = 0, 3, 6, 9, 12, 15, 16
-N_PARAMS = 19
 
 # E_mech never increases and V_el ≤ E_mech, so an exact solution keeps
 # |M_α − M_α^rest| ≤ √(2 Σ_α E_mech). Moments past twice that bound mean the
-# numerical solution has run away (MODEL.md, hazard 5).
+# numerical solution has run away (docs/physics.md, "Numerical hazards").
 MOMENT_BOUND_MARGIN = 2.0
 
 
@@ -51,14 +71,6 @@ def pack_parameters(params: SimParameters) -> np.ndarray:
     p[P_RIGID] = 1.0 if params.rigid else 0.0
     p[P_MOMENT_LIMIT:P_MOMENT_LIMIT + 3] = np.inf
     return p
-
-
-def moment_bound(params: SimParameters, y: np.ndarray) -> np.ndarray:
-    """Largest M_α an accurate solution from state ``y`` can reach (per axis)."""
-    from .trajectory import Trajectory
-
-    energy = Trajectory(np.zeros(1), y[None, :], params).mechanical_energy[0]
-    return params.rest_moments + MOMENT_BOUND_MARGIN * np.sqrt(2.0 * params.sigma * energy)
 
 
 def initial_state(params: SimParameters) -> np.ndarray:
@@ -80,7 +92,7 @@ def quaternion_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     return np.array([np.cos(half), *(k * np.asarray(rotvec, dtype=float))])
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel
 def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """dy/dt of the dissipative (or, with p[P_RIGID], Euler's rigid) equations."""
     w, x, yq, z = y[0], y[1], y[2], y[3]
@@ -100,7 +112,7 @@ def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no co
     if rigid:
         m0, m1, m2 = p[P_REST], p[P_REST + 1], p[P_REST + 2]
     else:
-        m0, m1, m2 = y[4] * y[4], y[5] * y[5], y[6] * y[6]
+        m0, m1, m2 = y[SHAPE_0] ** 2, y[SHAPE_0 + 1] ** 2, y[SHAPE_0 + 2] ** 2
     trace = m0 + m1 + m2
     i0, i1, i2 = 4.0 * (trace - m0), 4.0 * (trace - m1), 4.0 * (trace - m2)
     o0, o1, o2 = b0 / i0, b1 / i1, b2 / i2          # Ω_p
@@ -115,38 +127,38 @@ def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no co
     out[2] = 0.5 * (w * a1 + z * a0 - x * a2)
     out[3] = 0.5 * (w * a2 + x * a1 - yq * a0)
     if rigid:
-        for k in range(4, 12):
+        for k in range(SHAPE_0, N_STATE):
             out[k] = 0.0
         return
     omega_sq = o0 * o0 + o1 * o1 + o2 * o2
-    r0, r1, r2 = y[4], y[5], y[6]
-    v0, v1, v2 = y[7], y[8], y[9]
+    r0, r1, r2 = y[SHAPE_0], y[SHAPE_0 + 1], y[SHAPE_0 + 2]
+    v0, v1, v2 = y[SHAPE_RATE_0], y[SHAPE_RATE_0 + 1], y[SHAPE_RATE_0 + 2]
     g0, g1, g2 = p[P_GAMMA], p[P_GAMMA + 1], p[P_GAMMA + 2]
-    out[4] = v0
-    out[5] = v1
-    out[6] = v2
+    out[SHAPE_0] = v0
+    out[SHAPE_0 + 1] = v1
+    out[SHAPE_0 + 2] = v2
     # dv/dt = r (|Ω_p|² − Ω_p,α²) − ½ r σ_α − γ v, σ_α = (M_α − M_rest)/Σ_α
-    out[7] = r0 * (omega_sq - o0 * o0) - 0.5 * r0 * (m0 - p[P_REST]) / p[P_SIGMA] - g0 * v0
-    out[8] = r1 * (omega_sq - o1 * o1) - 0.5 * r1 * (m1 - p[P_REST + 1]) / p[P_SIGMA + 1] - g1 * v1
-    out[9] = r2 * (omega_sq - o2 * o2) - 0.5 * r2 * (m2 - p[P_REST + 2]) / p[P_SIGMA + 2] - g2 * v2
-    out[10] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
-    out[11] = 4.0 * (g0 * v0 * v0 + g1 * v1 * v1 + g2 * v2 * v2)
+    out[SHAPE_RATE_0] = r0 * (omega_sq - o0 * o0) - 0.5 * r0 * (m0 - p[P_REST]) / p[P_SIGMA] - g0 * v0
+    out[SHAPE_RATE_0 + 1] = r1 * (omega_sq - o1 * o1) - 0.5 * r1 * (m1 - p[P_REST + 1]) / p[P_SIGMA + 1] - g1 * v1
+    out[SHAPE_RATE_0 + 2] = r2 * (omega_sq - o2 * o2) - 0.5 * r2 * (m2 - p[P_REST + 2]) / p[P_SIGMA + 2] - g2 * v2
+    out[E_DIFFUSION] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
+    out[E_FRICTION] = 4.0 * (g0 * v0 * v0 + g1 * v1 * v1 + g2 * v2 * v2)
 
 
 # --- derived quantities of samples (compiled, one pass) ---------------------
 
-# Columns of derived(): each name is a Trajectory property (see trajectory.py).
-D_QUAT, D_MOMENTS, D_PI, D_INERTIA = slice(0, 4), slice(4, 7), slice(7, 10), slice(10, 13)
-D_S_BODY, D_SPIN_BODY, D_OMEGA_BODY = slice(13, 16), slice(16, 19), slice(19, 22)
-D_OMEGA_LAB, D_SPIN_LAB = slice(22, 25), slice(25, 28)
-D_K_ROT, D_K_DIL, D_V_EL, D_E_MECH, D_E_DISS, D_RATE_DIFFUSION, D_RATE_FRICTION = range(28, 35)
-D_ROTATION = slice(35, 44)
-N_DERIVED = 44
+@kernel
+def body_angular_momentum(w: float, x: float, y: float, z: float, S: np.ndarray,
+                          out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """s = Qᵀ S for the unit quaternion (w, x, y, z): the columns of Q dotted with S."""
+    out[0] = (1 - 2 * (y * y + z * z)) * S[0] + 2 * (x * y + w * z) * S[1] + 2 * (x * z - w * y) * S[2]
+    out[1] = 2 * (x * y - w * z) * S[0] + (1 - 2 * (x * x + z * z)) * S[1] + 2 * (y * z + w * x) * S[2]
+    out[2] = 2 * (x * z + w * y) * S[0] + 2 * (y * z - w * x) * S[1] + (1 - 2 * (x * x + y * y)) * S[2]
 
 
-@numba.njit(cache=True)
+@kernel
 def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """Physical quantities of each state row of ``ys`` (n, 12) → (n, N_DERIVED)."""
+    """Physical quantities of each state row of ``ys`` (n, N_STATE) → (n, N_DERIVED)."""
     n = ys.shape[0]
     out = np.empty((n, N_DERIVED))
     rigid = p[P_RIGID] != 0.0
@@ -156,51 +168,64 @@ def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - 
         o = out[k]
         norm = np.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
         w, x, yy, z = y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm
-        o[0], o[1], o[2], o[3] = w, x, yy, z
+        o[D_QUAT_0], o[D_QUAT_0 + 1], o[D_QUAT_0 + 2], o[D_QUAT_0 + 3] = w, x, yy, z
         # Q (body → lab), row-major; column α is e_α in the lab frame
-        q = o[35:44]
+        q = o[D_ROTATION_0:D_ROTATION_0 + 9]
         q[0], q[1], q[2] = 1 - 2 * (yy * yy + z * z), 2 * (x * yy - w * z), 2 * (x * z + w * yy)
         q[3], q[4], q[5] = 2 * (x * yy + w * z), 1 - 2 * (x * x + z * z), 2 * (yy * z - w * x)
         q[6], q[7], q[8] = 2 * (x * z - w * yy), 2 * (yy * z + w * x), 1 - 2 * (x * x + yy * yy)
+        moments = o[D_MOMENTS_0:D_MOMENTS_0 + 3]
         trace = 0.0
         for a in range(3):
             if rigid:
-                o[4 + a] = p[P_REST + a]
-                o[7 + a] = 0.0
+                moments[a] = p[P_REST + a]
+                o[D_PI_0 + a] = 0.0
             else:
-                o[4 + a] = y[4 + a] ** 2
-                o[7 + a] = 2.0 * y[4 + a] * y[7 + a]
-            trace += o[4 + a]
+                moments[a] = y[SHAPE_0 + a] ** 2
+                o[D_PI_0 + a] = 2.0 * y[SHAPE_0 + a] * y[SHAPE_RATE_0 + a]
+            trace += moments[a]
+        inertia = o[D_INERTIA_0:D_INERTIA_0 + 3]
+        s = o[D_S_BODY_0:D_S_BODY_0 + 3]
+        spin = o[D_SPIN_BODY_0:D_SPIN_BODY_0 + 3]
+        body_angular_momentum(w, x, yy, z, S, s)
         k_rot = 0.0
         for a in range(3):
-            o[10 + a] = 4.0 * (trace - o[4 + a])
-            o[13 + a] = q[a] * S[0] + q[3 + a] * S[1] + q[6 + a] * S[2]   # s = Qᵀ S
-            o[16 + a] = o[13 + a] / o[10 + a]                            # Ω_p
-            k_rot += 0.5 * o[13 + a] * o[16 + a]
-        c0 = o[17] * o[15] - o[18] * o[14]                               # Ω_p × s
-        c1 = o[18] * o[13] - o[16] * o[15]
-        c2 = o[16] * o[14] - o[17] * o[13]
+            inertia[a] = 4.0 * (trace - moments[a])
+            spin[a] = s[a] / inertia[a]                                  # Ω_p
+            k_rot += 0.5 * s[a] * spin[a]
+        c0 = spin[1] * s[2] - spin[2] * s[1]                              # Ω_p × s
+        c1 = spin[2] * s[0] - spin[0] * s[2]
+        c2 = spin[0] * s[1] - spin[1] * s[0]
         d0 = 0.0 if rigid else p[P_D]
         d1 = 0.0 if rigid else p[P_D + 1]
         d2 = 0.0 if rigid else p[P_D + 2]
-        o[19], o[20], o[21] = o[16] - d0 * c0, o[17] - d1 * c1, o[18] - d2 * c2
+        omega = o[D_OMEGA_BODY_0:D_OMEGA_BODY_0 + 3]
+        omega[0], omega[1], omega[2] = spin[0] - d0 * c0, spin[1] - d1 * c1, spin[2] - d2 * c2
         for i in range(3):
-            o[22 + i] = q[3 * i] * o[19] + q[3 * i + 1] * o[20] + q[3 * i + 2] * o[21]
-            o[25 + i] = q[3 * i] * o[16] + q[3 * i + 1] * o[17] + q[3 * i + 2] * o[18]
+            o[D_OMEGA_LAB_0 + i] = q[3 * i] * omega[0] + q[3 * i + 1] * omega[1] + q[3 * i + 2] * omega[2]
+            o[D_SPIN_LAB_0 + i] = q[3 * i] * spin[0] + q[3 * i + 1] * spin[1] + q[3 * i + 2] * spin[2]
         k_dil = 0.0
         v_el = 0.0
         friction = 0.0
         if not rigid:
             for a in range(3):
-                k_dil += 2.0 * y[7 + a] ** 2
-                v_el += 0.5 * (o[4 + a] - p[P_REST + a]) ** 2 / p[P_SIGMA + a]
-                friction += 4.0 * p[P_GAMMA + a] * y[7 + a] ** 2
-        o[28], o[29], o[30] = k_rot, k_dil, v_el
-        o[31] = k_rot + k_dil + v_el
-        o[32] = y[10] + y[11]
-        o[33] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
-        o[34] = friction
+                k_dil += 2.0 * y[SHAPE_RATE_0 + a] ** 2
+                v_el += 0.5 * (moments[a] - p[P_REST + a]) ** 2 / p[P_SIGMA + a]
+                friction += 4.0 * p[P_GAMMA + a] * y[SHAPE_RATE_0 + a] ** 2
+        o[D_K_ROT], o[D_K_DIL], o[D_V_EL] = k_rot, k_dil, v_el
+        o[D_E_MECH] = k_rot + k_dil + v_el
+        o[D_E_DISS] = y[E_DIFFUSION] + y[E_FRICTION]
+        o[D_RATE_DIFFUSION] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
+        o[D_RATE_FRICTION] = friction
     return out
+
+
+@kernel
+def apply_moment_bound(y, p):  # pragma: no cover - compiled
+    """Set p's moment bound from state y: M_rest + MOMENT_BOUND_MARGIN √(2 Σ E_mech(y))."""
+    energy = derived(np.ascontiguousarray(y).reshape(1, y.size), p)[0, D_E_MECH]
+    for a in range(3):
+        p[P_MOMENT_LIMIT + a] = p[P_REST + a] + MOMENT_BOUND_MARGIN * np.sqrt(2.0 * p[P_SIGMA + a] * energy)
 
 
 # --- vectorised helpers (numpy) ----------------------------------------------

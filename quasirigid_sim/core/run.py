@@ -9,6 +9,7 @@ import numpy as np
 
 from .analysis import DetectorSettings, RunSummary, analyse
 from .integrator import BlowUpError, Integrator, SolverStats
+from .layout import N_STATE
 from .parameters import ParameterError, SimParameters
 from .trajectory import Trajectory
 
@@ -26,18 +27,24 @@ class RunResult:
 
     def summary(self, settings: DetectorSettings | None = None) -> RunSummary:
         """Verdict, flips and relaxation of this run."""
-        return analyse(self.trajectory, settings, self.blow_up.reason if self.blow_up else None)
+        failure = self.blow_up
+        return analyse(self.trajectory, settings, failure.reason if failure else None,
+                       failure.status if failure else None, self.stats.nsteps, self.stats.nfev)
 
 
-def sample_times(t_end: float, dt_out: float) -> np.ndarray:
-    """Multiples of dt_out from 0 to t_end inclusive (t_end included if a multiple)."""
+def sample_count(t_end: float, dt_out: float) -> int:
+    """Number of samples of a run: multiples of dt_out from 0 to t_end inclusive."""
     if not np.isfinite(t_end) or t_end <= 0:
         raise ParameterError("t_end", t_end, "a finite number > 0")
     if not np.isfinite(dt_out) or not 0 < dt_out <= t_end:
         raise ParameterError("dt_out", dt_out, f"a finite number in (0, t_end = {t_end:g}]")
-    n = int(np.floor(t_end / dt_out * (1 + 1e-12) + 1e-9))
+    return int(np.floor(t_end / dt_out * (1 + 1e-12) + 1e-9)) + 1
+
+
+def sample_times(t_end: float, dt_out: float) -> np.ndarray:
+    """Multiples of dt_out from 0 to t_end inclusive (t_end included if a multiple)."""
     # k·dt_out can round past t_end (3 × 0.1 > 0.3): clip, or it is never reached
-    return np.minimum(dt_out * np.arange(n + 1), t_end)
+    return np.minimum(dt_out * np.arange(sample_count(t_end, dt_out)), t_end)
 
 
 def simulate(params: SimParameters, t_end: float, dt_out: float,
@@ -49,7 +56,7 @@ def simulate(params: SimParameters, t_end: float, dt_out: float,
     returned in :attr:`RunResult.blow_up` with the samples reached so far.
     """
     times = sample_times(t_end, dt_out)
-    samples = np.empty((times.size, 12))
+    samples = np.empty((times.size, N_STATE))
     integ = Integrator(params)
     failure: BlowUpError | None = None
     done = 0

@@ -7,7 +7,8 @@ from functools import cached_property
 
 import numpy as np
 
-from .equations import (
+from .equations import derived, pack_parameters
+from .layout import (
     D_E_DISS,
     D_E_MECH,
     D_INERTIA,
@@ -27,8 +28,6 @@ from .equations import (
     D_V_EL,
     E_DIFFUSION,
     E_FRICTION,
-    derived,
-    pack_parameters,
 )
 from .parameters import SimParameters
 
@@ -41,7 +40,7 @@ CSV_COLUMNS = (
 
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
-    """States ``y`` (n, 12) at times ``t`` (n,) under parameters ``params``.
+    """States ``y`` (n, N_STATE) at times ``t`` (n,) under parameters ``params``.
 
     Every derived quantity is an array over the samples; vectors are in the lab
     frame unless the name says body.
@@ -50,7 +49,7 @@ class Trajectory:
     t: np.ndarray
     y: np.ndarray
     params: SimParameters
-    #: params packed for the compiled kernels, if the caller has them (the node's hot path)
+    #: params packed for the compiled kernels, if the caller has them (Integrator.current)
     packed: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def __len__(self) -> int:

@@ -26,10 +26,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 
-from ..core.analysis import Event, EventDetector
+from ..core.analysis import Event, EventDetector, EventKind
 from ..core.integrator import BlowUpError, Integrator
 from ..core.parameters import ParameterError, SimParameters
-from ..core.trajectory import Trajectory
 from . import messages
 from .lifecycle import RCLError, run_node
 from .parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
@@ -134,7 +133,7 @@ class SimNode(Node):
         self._integrator = Integrator(validate_values(self._values))
         self._detector.reset()
         self._failed = None
-        self._publish_event(Event("reset", 0.0))
+        self._publish_event(Event(EventKind.RESET, 0.0))
         self._publish_state()
         response.success = True
         response.message = f"reset to t = 0 ({self.params.model}, d = {self.params.d.tolist()})"
@@ -193,11 +192,11 @@ class SimNode(Node):
         self._failed = BlowUpError(reason, t)
         self.get_logger().error(f"simulation blew up at t = {t:.6g}: {reason}; stopped "
                                 "publishing (call ~/reset to start again)")
-        self._publish_event(Event("blow_up", t, reason=reason))
+        self._publish_event(Event(EventKind.BLOW_UP, t, reason=reason))
 
     def _publish_state(self) -> None:
         integ = self._integrator
-        traj = Trajectory(np.array([integ.t]), integ.y[None, :], integ.params, integ.packed_parameters)
+        traj = integ.current()
         sample = messages.Sample.from_trajectory(traj, 0)
         if not sample.is_finite():
             self._blow_up("a published quantity became non-finite", integ.t)
@@ -211,7 +210,7 @@ class SimNode(Node):
             self._publish_event(event)
 
     def _publish_event(self, event: Event) -> None:
-        if event.kind in ("flip", "relaxed"):
+        if event.kind in (EventKind.FLIP, EventKind.RELAXED):
             self.get_logger().info(f"{event.kind} at t = {event.t:.3f}")
         self._publish("~/events", messages.event_message(event), self._integrator.t)
 

@@ -1,0 +1,255 @@
+"""One compiled DOP853 step, its dense output and its acceptance, for every driver.
+
+A port of ``scipy.integrate.DOP853`` (step, error norm, step-size control,
+7th-order dense output) specialised to :func:`.equations.rhs`. The pieces are
+separate so that the single run, the node's incremental advances
+(:mod:`.integrator`) and the batch (:mod:`.batch`) share one step
+implementation and differ only in what they do with the accepted steps.
+
+A :class:`Workspace`-like tuple of arrays (``new_workspace``) holds the
+stages between the calls; it is allocated once per run, not per step.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from . import dop853_tables as tables
+from ._compiled import kernel
+from .equations import rhs
+from .layout import N_STATE, P_MOMENT_LIMIT, SHAPE_0
+
+N_STAGES = tables.N_STAGES
+N_EXTRA = tables.N_STAGES_EXTENDED - tables.N_STAGES - 1
+A = np.ascontiguousarray(tables.A[:N_STAGES, :N_STAGES])
+B = np.ascontiguousarray(tables.B)
+E3 = np.ascontiguousarray(tables.E3)
+E5 = np.ascontiguousarray(tables.E5)
+D = np.ascontiguousarray(tables.D)
+A_EXTRA = np.ascontiguousarray(tables.A[N_STAGES + 1:])
+ERROR_EXPONENT = -1.0 / (tables.ERROR_ORDER + 1)
+#: step-size controller (scipy's): safety factor and bounds of the change per step
+SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
+#: rows of the stage matrix: the step's stages, the FSAL stage, the dense-output stages
+N_K_ROWS = tables.N_STAGES_EXTENDED
+#: rows of the dense-output coefficients F
+N_DENSE = tables.INTERPOLATOR_POWER
+
+
+class SolverStatus(enum.IntEnum):
+    """Outcome of an advance (the compiled drivers return the int)."""
+
+    OK = 0
+    NONFINITE = 1
+    STEP_TOO_SMALL = 2
+    MOMENTS_UNBOUNDED = 3
+    MAX_STEPS = 4
+
+
+# module-level ints: numba folds them into the compiled code
+OK, NONFINITE, STEP_TOO_SMALL, MOMENTS_UNBOUNDED, MAX_STEPS = (int(s) for s in SolverStatus)
+
+
+def new_workspace() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scratch arrays of one run: stages K, y_new, a stage argument, its derivative, dense F."""
+    return (np.empty((N_K_ROWS, N_STATE)), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE),
+            np.empty((N_DENSE, N_STATE)))
+
+
+@kernel
+def _rms(x: np.ndarray) -> float:  # pragma: no cover - compiled
+    return np.sqrt(np.sum(x * x) / x.size)
+
+
+@kernel
+def initial_step(y: np.ndarray, f: np.ndarray, p: np.ndarray, interval: float,
+                 rtol: float, atol: float) -> float:  # pragma: no cover - compiled
+    """scipy's ``select_initial_step`` for an error estimator of order 7."""
+    scale = atol + np.abs(y) * rtol
+    d0 = _rms(y / scale)
+    d1 = _rms(f / scale)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, interval)
+    f1 = np.empty_like(y)
+    rhs(y + h0 * f, p, f1)
+    d2 = _rms((f1 - f) / scale) / h0
+    if not np.isfinite(d2):
+        return h0  # the trial left the domain: start small, the step control takes over
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1.0 / (tables.ERROR_ORDER + 1))
+    return min(100 * h0, h1, interval)
+
+
+@kernel
+def step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy):  # pragma: no cover - compiled
+    """Try steps from (t, y) until one is accepted (at most to ``t_bound``).
+
+    On success ``y_new`` holds the new state and ``K`` its stages (row
+    N_STAGES = f(y_new)). Returns (status, t_new, h, h_abs_next, nfev): status
+    OK or STEP_TOO_SMALL; ``h`` is the step taken.
+    """
+    n = y.size
+    nfev = 0
+    step_rejected = False
+    while True:
+        min_step = 10.0 * np.abs(np.nextafter(t, np.inf) - t)
+        if not h_abs >= min_step:  # also catches a NaN step
+            return STEP_TOO_SMALL, t, 0.0, h_abs, nfev
+        t_new = t + h_abs
+        if t_new > t_bound:
+            t_new = t_bound
+        h = t_new - t
+        h_abs = abs(h)
+        K[0, :] = f
+        for s in range(1, N_STAGES):
+            for k in range(n):
+                acc = 0.0
+                for j in range(s):
+                    acc += K[j, k] * A[s, j]
+                arg[k] = y[k] + h * acc
+            rhs(arg, p, dy)
+            K[s, :] = dy
+        for k in range(n):
+            acc = 0.0
+            for j in range(N_STAGES):
+                acc += K[j, k] * B[j]
+            y_new[k] = y[k] + h * acc
+        rhs(y_new, p, dy)
+        K[N_STAGES, :] = dy
+        nfev += N_STAGES
+        # error estimate (scipy's DOP853._estimate_error_norm)
+        err5 = 0.0
+        err3 = 0.0
+        for k in range(n):
+            sc = atol + max(abs(y[k]), abs(y_new[k])) * rtol
+            e5 = 0.0
+            e3 = 0.0
+            for j in range(N_STAGES + 1):
+                e5 += K[j, k] * E5[j]
+                e3 += K[j, k] * E3[j]
+            err5 += (e5 / sc) ** 2
+            err3 += (e3 / sc) ** 2
+        if err5 == 0.0 and err3 == 0.0:
+            error_norm = 0.0
+        else:
+            error_norm = h_abs * err5 / np.sqrt((err5 + 0.01 * err3) * n)
+        if not np.isfinite(error_norm):
+            # a stage left the domain (a zero inertia, an overflow): shrink as for a large error
+            h_abs *= MIN_FACTOR
+            step_rejected = True
+            continue
+        if error_norm < 1.0:
+            if error_norm == 0.0:
+                factor = MAX_FACTOR
+            else:
+                factor = min(MAX_FACTOR, SAFETY * error_norm ** ERROR_EXPONENT)
+            if step_rejected:
+                factor = min(1.0, factor)
+            return OK, t_new, h, h_abs * factor, nfev
+        h_abs *= max(MIN_FACTOR, SAFETY * error_norm ** ERROR_EXPONENT)
+        step_rejected = True
+
+
+@kernel
+def dense_prepare(y, y_new, h, p, K, F, arg, dy):  # pragma: no cover - compiled
+    """Dense-output coefficients F of the accepted step y → y_new; returns nfev."""
+    n = y.size
+    for s in range(N_EXTRA):
+        row = N_STAGES + 1 + s
+        for k in range(n):
+            acc = 0.0
+            for j in range(row):
+                acc += K[j, k] * A_EXTRA[s, j]
+            arg[k] = y[k] + h * acc
+        rhs(arg, p, dy)
+        K[row, :] = dy
+    for k in range(n):
+        delta = y_new[k] - y[k]
+        F[0, k] = delta
+        F[1, k] = h * K[0, k] - delta
+        F[2, k] = 2.0 * delta - h * (K[N_STAGES, k] + K[0, k])
+        for r in range(D.shape[0]):
+            acc = 0.0
+            for j in range(N_K_ROWS):
+                acc += D[r, j] * K[j, k]
+            F[3 + r, k] = h * acc
+    return N_EXTRA
+
+
+@kernel
+def dense_eval(F, y, x, out):  # pragma: no cover - compiled
+    """State at fraction ``x`` ∈ [0, 1] of the step (quaternion renormalised)."""
+    n = y.size
+    order = F.shape[0]
+    for k in range(n):
+        val = 0.0
+        for i in range(order):
+            val += F[order - 1 - i, k]
+            if i % 2 == 0:
+                val *= x
+            else:
+                val *= 1.0 - x
+        out[k] = val + y[k]
+    qn = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
+    for k in range(4):
+        out[k] /= qn
+
+
+@kernel
+def accept(y, f, y_new, K, p):  # pragma: no cover - compiled
+    """Move to y_new (|q| = 1 kept: the rhs scales exactly with |q|, so f follows).
+
+    Returns OK, NONFINITE or MOMENTS_UNBOUNDED for the new state.
+    """
+    n = y.size
+    qn = np.sqrt(y_new[0] ** 2 + y_new[1] ** 2 + y_new[2] ** 2 + y_new[3] ** 2)
+    for k in range(n):
+        y[k] = y_new[k]
+        f[k] = K[N_STAGES, k]
+    for k in range(4):
+        y[k] /= qn
+        f[k] /= qn
+    for k in range(n):
+        if not np.isfinite(y[k]):
+            return NONFINITE
+    for a in range(3):
+        if y[SHAPE_0 + a] * y[SHAPE_0 + a] > p[P_MOMENT_LIMIT + a]:
+            return MOMENTS_UNBOUNDED
+    return OK
+
+
+@kernel
+def advance_sampled(y, f, t, h_abs, t_bound, t_stop, p, rtol, atol, sample_t, samples, i_sample,
+                    i_stop, max_steps, K, y_new, arg, dy, F):  # pragma: no cover - compiled
+    """Step from t until t ≥ t_stop (never past t_bound), filling samples by dense output.
+
+    Also returns after the step that fills sample ``i_stop - 1`` (chunked
+    bulk runs; the samples inside that step are all filled). ``y`` and ``f``
+    are updated in place. Returns (status, t, h_abs, i_sample, nsteps, nfev).
+    """
+    nsteps = 0
+    nfev = 0
+    n_samples = sample_t.size
+    while t < t_stop and i_sample < i_stop:
+        if nsteps >= max_steps:
+            return MAX_STEPS, t, h_abs, i_sample, nsteps, nfev
+        status, t_new, h, h_next, evals = step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy)
+        nfev += evals
+        if status != OK:
+            return status, t, h_next, i_sample, nsteps, nfev
+        nsteps += 1
+        if i_sample < n_samples and sample_t[i_sample] <= t_new:
+            nfev += dense_prepare(y, y_new, h, p, K, F, arg, dy)
+            while i_sample < n_samples and sample_t[i_sample] <= t_new:
+                dense_eval(F, y, (sample_t[i_sample] - t) / h, samples[i_sample])
+                i_sample += 1
+        status = accept(y, f, y_new, K, p)
+        t = t_new
+        h_abs = h_next
+        if status != OK:
+            return status, t, h_abs, i_sample, nsteps, nfev
+    return OK, t, h_abs, i_sample, nsteps, nfev

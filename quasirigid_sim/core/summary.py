@@ -1,0 +1,304 @@
+"""What a run did, computed sample by sample in compiled code (no trajectory kept).
+
+:func:`observe` takes one sample at a time and keeps a small state vector:
+the flip detector (hysteresis on e₂·Ŝ, as :class:`.analysis.EventDetector`),
+the relaxation detector (precession angle below a threshold for a hold time)
+and running sums of a least-squares fit of the tail relaxation rate.
+:func:`finish` turns that state and the final sample into one summary row
+(layout ``S_*``). The batch (:mod:`.batch`) and :func:`.analysis.analyse`
+both use these two functions, so a sweep point and a single run are
+summarised by the same code.
+
+**Tail relaxation rate.** The osculating precession amplitude is
+a = √(ε / (1/I₂ − 1/I₁)) with ε = Σ_α (1/I_α − 1/I₁) (e_α·Ŝ)²: the sine of
+the largest angle between e₁ and S on the rigid-body polhode through the
+current state. Unlike the angle itself it has no fast nutation wobble, and in
+the linear regime it decays as exp(−λt) (docs/physics.md, "Tail relaxation
+rate"). λ is fitted by least squares on ln a over the last stretch of
+samples with ``fit_min`` ≤ a ≤ ``fit_max`` (entering above ``fit_max``
+again restarts the fit; dropping below ``fit_min``, the round-off floor,
+freezes it). The fit counts only with at least ``fit_min_samples`` samples
+spanning at least ``fit_min_efolds`` e-foldings; otherwise λ is NaN and
+``tail_fit`` says why.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+
+import numpy as np
+
+from ._compiled import kernel
+from .equations import body_angular_momentum, derived
+from .layout import (
+    D_K_DIL,
+    D_K_ROT,
+    D_V_EL,
+    E_DIFFUSION,
+    E_FRICTION,
+    P_REST,
+    P_RIGID,
+    P_S,
+    SHAPE_0,
+)
+
+
+class Verdict(enum.IntEnum):
+    """Outcome of a run, judged at its end (README, "Verdicts")."""
+
+    FLIPPING = 0       # last flip in the final third of the run (or 2 mean intervals, hold_time), or will flip
+    RELAXED = 1        # e₁ within relaxed_angle of ±S for hold_time
+    PRECESSING = 2     # flips over (or none), precessing about the major axis, not within relaxed_angle
+    INTERMEDIATE = 3   # never flipped and still near the intermediate axis
+    MINOR_AXIS = 4     # precessing about the minor axis (stable for a rigid body)
+    BLEW_UP = 5        # the solution left the physical domain (status 1–3)
+    UNFINISHED = 6     # the step limit stopped the run before t_end (status 4)
+
+    @property
+    def label(self) -> str:
+        """Lower-case name, as printed and stored in flag_meanings."""
+        return self.name.lower()
+
+
+class TailFit(enum.IntEnum):
+    """Why a tail relaxation rate is (or is not) given."""
+
+    OK = 0
+    NOT_REACHED = 1    # ended inside or below [fit_min, fit_max] without a sample inside it
+    TOO_SHORT = 2      # fitted, but too few samples or less than fit_min_efolds e-foldings
+    NOT_RELAXING = 3   # ended above fit_max or off the major axis: not in the linear regime
+
+    @property
+    def label(self) -> str:
+        """Lower-case name."""
+        return self.name.lower()
+
+
+@dataclasses.dataclass
+class DetectorSettings:
+    """Thresholds of the flip, relaxation and tail-fit criteria."""
+
+    flip_threshold: float = 0.5
+    relaxed_angle: float = math.radians(5.0)
+    hold_time: float = 20.0
+    fit_max: float = 0.1
+    fit_min: float = 1e-6
+    fit_min_samples: int = 10
+    fit_min_efolds: float = 1.0
+
+    def as_array(self) -> np.ndarray:
+        """The layout the kernels read (``G_*``)."""
+        return np.array([self.flip_threshold, self.relaxed_angle, self.hold_time, self.fit_max,
+                         self.fit_min, float(self.fit_min_samples), self.fit_min_efolds])
+
+
+G_FLIP, G_RELAXED_ANGLE, G_HOLD, G_FIT_MAX, G_FIT_MIN, G_FIT_SAMPLES, G_FIT_EFOLDS = range(7)
+
+# observer state
+(O_POLE, O_HAS_LAST, O_LAST_T, O_LAST_X, O_HAS_ZC, O_ZC, O_HAS_BELOW, O_BELOW, O_RELAXED,
+ O_FLIPS, O_FIRST_FLIP, O_LAST_FLIP, O_FIT, O_N, O_T0, O_ST, O_SX, O_STT, O_STX, O_X_FIRST,
+ O_X_LAST) = range(21)
+N_OBSERVER = 21
+FIT_IDLE, FIT_RUNNING, FIT_FROZEN = 0.0, 1.0, 2.0
+
+# summary row
+(S_VERDICT, S_STATUS, S_FLIPS, S_FIRST_FLIP, S_LAST_FLIP, S_RELAXATION_TIME, S_PRECESSION_ANGLE,
+ S_PRECESSION_AMPLITUDE, S_TAIL_RATE, S_TAIL_FIT) = range(10)
+S_MOMENTS_0, S_INERTIA_0 = 10, 13
+S_K_ROT, S_K_DIL, S_V_EL, S_E_DIFFUSION, S_E_FRICTION, S_STEPS, S_NFEV, S_T_FINAL = range(16, 24)
+N_SUMMARY = 24
+
+_V_FLIPPING, _V_RELAXED, _V_PRECESSING, _V_INTERMEDIATE, _V_MINOR, _V_BLEW_UP, _V_UNFINISHED = (
+    int(v) for v in Verdict)
+_F_OK, _F_NOT_REACHED, _F_TOO_SHORT, _F_NOT_RELAXING = (int(v) for v in TailFit)
+_STATUS_MAX_STEPS = 4  # dop853.SolverStatus.MAX_STEPS (dop853 imports nothing from here)
+
+
+def new_observer() -> np.ndarray:
+    """A fresh observer state."""
+    return init_observer(np.empty(N_OBSERVER))
+
+
+@kernel
+def init_observer(o):  # pragma: no cover - compiled
+    """Reset an observer state in place; returns it."""
+    for k in range(o.size):
+        o[k] = 0.0
+    o[O_FIRST_FLIP] = np.nan
+    o[O_LAST_FLIP] = np.nan
+    return o
+
+
+@kernel
+def _alignment(y, p, n, inertia):  # pragma: no cover - compiled
+    """e_α·Ŝ into ``n`` and I_α into ``inertia`` for state ``y``."""
+    norm = np.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
+    S = p[P_S:P_S + 3]
+    body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm, S, n)
+    s_norm = np.sqrt(S[0] * S[0] + S[1] * S[1] + S[2] * S[2])
+    trace = 0.0
+    for a in range(3):
+        n[a] /= s_norm
+        m = p[P_REST + a] if p[P_RIGID] != 0.0 else y[SHAPE_0 + a] ** 2
+        inertia[a] = m
+        trace += m
+    for a in range(3):
+        inertia[a] = 4.0 * (trace - inertia[a])
+
+
+@kernel
+def polhode(n, inertia):  # pragma: no cover - compiled
+    """(precession amplitude a about e₁, amplitude of e₂·Ŝ, about_major) of the osculating polhode.
+
+    The rigid-body polhode through unit angular momentum ``n`` with inertia
+    ``inertia``: circling e₁ when 2K_rot/S² < 1/I₂, else circling e₃. NaNs when
+    the axes are not in the order I₁ > I₂ > I₃ (a soft body can reorder them).
+    """
+    u0, u1, u2 = 1.0 / inertia[0], 1.0 / inertia[1], 1.0 / inertia[2]
+    if not (u0 < u1 < u2):
+        return np.nan, np.nan, False
+    lam = u0 * n[0] ** 2 + u1 * n[1] ** 2 + u2 * n[2] ** 2
+    excess = max((u1 - u0) * n[1] ** 2 + (u2 - u0) * n[2] ** 2, 0.0)
+    about_major = lam <= u1
+    if about_major:
+        e2_amplitude = np.sqrt(min(excess / (u1 - u0), 1.0))
+        return e2_amplitude, e2_amplitude, True
+    e2_amplitude = np.sqrt(min(max(u2 - lam, 0.0) / (u2 - u1), 1.0))
+    return np.nan, e2_amplitude, False
+
+
+@kernel
+def observe(o, t, y, p, g):  # pragma: no cover - compiled
+    """Feed the sample (t, y) to the observer state ``o`` (settings ``g``)."""
+    n = np.empty(3)
+    inertia = np.empty(3)
+    _alignment(y, p, n, inertia)
+    x = n[1]
+    angle = np.arccos(min(abs(n[0]), 1.0))
+    # flips: hysteresis on e₂·Ŝ, timed at the last zero crossing (EventDetector.update)
+    if o[O_HAS_LAST] != 0.0:
+        x0 = o[O_LAST_X]
+        if (x0 > 0) != (x > 0) and x0 != x:
+            o[O_ZC] = o[O_LAST_T] + (t - o[O_LAST_T]) * x0 / (x0 - x)
+            o[O_HAS_ZC] = 1.0
+    o[O_HAS_LAST] = 1.0
+    o[O_LAST_T] = t
+    o[O_LAST_X] = x
+    thr = g[G_FLIP]
+    pole = 1.0 if x > thr else (-1.0 if x < -thr else 0.0)
+    if pole != 0.0:
+        if o[O_POLE] != 0.0 and pole != o[O_POLE]:
+            when = o[O_ZC] if o[O_HAS_ZC] != 0.0 else t
+            o[O_FLIPS] += 1.0
+            if o[O_FLIPS] == 1.0:
+                o[O_FIRST_FLIP] = when
+            o[O_LAST_FLIP] = when
+        o[O_POLE] = pole
+    # relaxation: below the angle, held
+    if angle < g[G_RELAXED_ANGLE]:
+        if o[O_HAS_BELOW] == 0.0:
+            o[O_BELOW] = t
+            o[O_HAS_BELOW] = 1.0
+        if o[O_RELAXED] == 0.0 and t - o[O_BELOW] >= g[G_HOLD]:
+            o[O_RELAXED] = 1.0
+    else:
+        o[O_HAS_BELOW] = 0.0
+        o[O_RELAXED] = 0.0
+    # tail fit on ln(amplitude)
+    amplitude, _, _ = polhode(n, inertia)
+    if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
+        o[O_FIT] = FIT_IDLE
+        o[O_N] = 0.0
+    elif amplitude >= g[G_FIT_MIN]:
+        if o[O_FIT] != FIT_FROZEN:
+            xl = np.log(amplitude)
+            if o[O_N] == 0.0:
+                o[O_T0] = t
+                o[O_ST] = 0.0
+                o[O_SX] = 0.0
+                o[O_STT] = 0.0
+                o[O_STX] = 0.0
+                o[O_X_FIRST] = xl
+            tau = t - o[O_T0]
+            o[O_N] += 1.0
+            o[O_ST] += tau
+            o[O_SX] += xl
+            o[O_STT] += tau * tau
+            o[O_STX] += tau * xl
+            o[O_X_LAST] = xl
+            o[O_FIT] = FIT_RUNNING
+    elif o[O_FIT] == FIT_RUNNING:
+        o[O_FIT] = FIT_FROZEN                   # at the round-off floor: keep what was fitted
+
+
+@kernel
+def observe_all(o, ts, ys, p, g):  # pragma: no cover - compiled
+    """Feed every sample of a stored run."""
+    for i in range(ts.size):
+        observe(o, ts[i], ys[i], p, g)
+
+
+@kernel
+def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - compiled
+    """The summary row of a run that ended at (t, y) with solver ``status``."""
+    n = np.empty(3)
+    inertia = np.empty(3)
+    _alignment(y, p, n, inertia)
+    amplitude, e2_amplitude, about_major = polhode(n, inertia)
+    flips = o[O_FLIPS]
+    if flips >= 2.0:
+        interval = (o[O_LAST_FLIP] - o[O_FIRST_FLIP]) / (flips - 1.0)
+    else:
+        interval = o[O_FIRST_FLIP]
+    recent = flips > 0 and t - o[O_LAST_FLIP] <= max(g[G_HOLD], 2.0 * interval, t / 3.0)
+    crossing = e2_amplitude > g[G_FLIP] or abs(n[1]) > g[G_FLIP]
+    if status == _STATUS_MAX_STEPS:
+        verdict = _V_UNFINISHED
+    elif status != 0:
+        verdict = _V_BLEW_UP
+    elif o[O_RELAXED] != 0.0:
+        verdict = _V_RELAXED
+    elif flips > 0 and (recent or e2_amplitude > g[G_FLIP]):
+        verdict = _V_FLIPPING
+    elif flips == 0 and crossing:
+        verdict = _V_INTERMEDIATE
+    elif about_major or (np.isnan(e2_amplitude) and abs(n[0]) > np.sqrt(0.5)):
+        verdict = _V_PRECESSING
+    else:
+        verdict = _V_MINOR
+    out[S_VERDICT] = verdict
+    out[S_STATUS] = status
+    out[S_FLIPS] = flips
+    out[S_FIRST_FLIP] = o[O_FIRST_FLIP]
+    out[S_LAST_FLIP] = o[O_LAST_FLIP]
+    out[S_RELAXATION_TIME] = o[O_BELOW] if o[O_RELAXED] != 0.0 else np.nan
+    out[S_PRECESSION_ANGLE] = np.arccos(min(abs(n[0]), 1.0))
+    out[S_PRECESSION_AMPLITUDE] = amplitude
+    count = o[O_N]
+    if count == 0.0:
+        # ended above the window (or off the major axis), or never inside it
+        fit = _F_NOT_RELAXING if not amplitude <= g[G_FIT_MAX] else _F_NOT_REACHED
+        rate = np.nan
+    elif count < g[G_FIT_SAMPLES] or o[O_X_FIRST] - o[O_X_LAST] < g[G_FIT_EFOLDS]:
+        fit = _F_TOO_SHORT
+        rate = np.nan
+    else:
+        denom = count * o[O_STT] - o[O_ST] * o[O_ST]
+        rate = -(count * o[O_STX] - o[O_ST] * o[O_SX]) / denom
+        fit = _F_OK
+    out[S_TAIL_RATE] = rate
+    out[S_TAIL_FIT] = fit
+    d = derived(np.ascontiguousarray(y).reshape(1, y.size), p)[0]
+    for a in range(3):
+        out[S_MOMENTS_0 + a] = p[P_REST + a] if p[P_RIGID] != 0.0 else y[SHAPE_0 + a] ** 2
+        out[S_INERTIA_0 + a] = inertia[a]
+    out[S_K_ROT] = d[D_K_ROT]
+    out[S_K_DIL] = d[D_K_DIL]
+    out[S_V_EL] = d[D_V_EL]
+    out[S_E_DIFFUSION] = y[E_DIFFUSION]
+    out[S_E_FRICTION] = y[E_FRICTION]
+    out[S_STEPS] = nsteps
+    out[S_NFEV] = nfev
+    out[S_T_FINAL] = t

@@ -1,0 +1,306 @@
+"""Run a sweep chunk by chunk into a Zarr store: locally on every core, or on Dask.
+
+The results are an xarray Dataset (one dimension per grid axis, or ``sample``;
+``axis`` for per-axis results) written to Zarr (format 2) with one Zarr chunk
+per task. A task is a block of points run by the batched core
+(:func:`..core.batch.run_batch`) where it runs: here, or on a Dask worker
+(``--workers N`` starts a LocalCluster on 127.0.0.1, ``--scheduler`` joins an
+existing cluster). The driver alone writes to the store: the data of a chunk
+first, then its ``completed`` flags, so ``--resume`` after a crash redoes
+exactly the chunks whose flags are missing and ends with the same Dataset.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..core import summary as S
+from ..core.batch import Bodies, default_workers, run_batch
+from ..core.dop853 import SolverStatus
+from ..core.integrator import failure_reason
+from ..core.summary import TailFit, Verdict
+from .spec import SweepSpec, parse_spec
+
+#: scalar summary variables: (name, summary column, dtype, units, long_name)
+SCALAR_VARIABLES = (
+    ("verdict", S.S_VERDICT, "int8", "1", "outcome of the run at t_end"),
+    ("status", S.S_STATUS, "int8", "1", "solver status (0 = ok; see status_reason)"),
+    ("flips", S.S_FLIPS, "int64", "1", "number of flips of e2 (hysteresis on e2.S_hat)"),
+    ("first_flip_time", S.S_FIRST_FLIP, "float64", "time", "time of the first flip"),
+    ("last_flip_time", S.S_LAST_FLIP, "float64", "time", "time of the last flip"),
+    ("relaxation_time", S.S_RELAXATION_TIME, "float64", "time",
+     "time from which the precession angle stayed below the relaxed angle"),
+    ("final_precession_angle", S.S_PRECESSION_ANGLE, "float64", "rad", "angle between +-e1 and S at t_end"),
+    ("final_precession_amplitude", S.S_PRECESSION_AMPLITUDE, "float64", "1",
+     "sine of the largest e1-S angle on the osculating polhode at t_end (NaN off the major axis)"),
+    ("tail_rate", S.S_TAIL_RATE, "float64", "1/time",
+     "fitted exponential decay rate of the precession amplitude on the way to the major axis"),
+    ("tail_fit", S.S_TAIL_FIT, "int8", "1", "whether tail_rate was fitted, and if not why"),
+    ("K_rot", S.S_K_ROT, "float64", "energy", "rotational kinetic energy at t_end"),
+    ("K_dil", S.S_K_DIL, "float64", "energy", "dilational kinetic energy at t_end"),
+    ("V_el", S.S_V_EL, "float64", "energy", "elastic energy at t_end"),
+    ("E_dissipated_diffusion", S.S_E_DIFFUSION, "float64", "energy",
+     "energy dissipated by orientational diffusion, 0..t_end"),
+    ("E_dissipated_friction", S.S_E_FRICTION, "float64", "energy",
+     "energy dissipated by dilational friction, 0..t_end"),
+    ("steps", S.S_STEPS, "int64", "1", "accepted integrator steps"),
+    ("evaluations", S.S_NFEV, "int64", "1", "right-hand-side evaluations"),
+)
+VECTOR_VARIABLES = (
+    ("M_final", S.S_MOMENTS_0, "moment", "central moments M at t_end"),
+    ("I_final", S.S_INERTIA_0, "moment", "principal moments of inertia I at t_end"),
+)
+FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "status": SolverStatus}
+REASON_WIDTH = 120
+
+
+def _reasons(status: np.ndarray) -> np.ndarray:
+    texts = {int(s): failure_reason(s, None, None) if s != SolverStatus.OK else "" for s in SolverStatus}
+    return np.array([texts[int(s)] for s in status.ravel()], dtype=f"<U{REASON_WIDTH}").reshape(status.shape)
+
+
+def chunk_shape(shape: tuple[int, ...], target: int) -> tuple[int, ...]:
+    """Zarr chunk of about ``target`` points: whole trailing dimensions first."""
+    out: list[int] = []
+    remaining = max(1, target)
+    for n in reversed(shape):
+        c = max(1, min(n, remaining))
+        out.insert(0, c)
+        remaining = max(1, remaining // c)
+    return tuple(out)
+
+
+def blocks(shape: tuple[int, ...], chunks: tuple[int, ...]) -> list[tuple[slice, ...]]:
+    """Every chunk of the grid as a tuple of slices, in C order."""
+    ranges = [[slice(lo, min(lo + c, n)) for lo in range(0, n, c)] for n, c in zip(shape, chunks, strict=True)]
+    return list(itertools.product(*ranges))
+
+
+def block_indices(shape: tuple[int, ...], block: tuple[slice, ...]) -> np.ndarray:
+    """Flat (C-order) point indices of a block."""
+    grids = np.meshgrid(*[np.arange(s.start, s.stop) for s in block], indexing="ij")
+    return np.ravel_multi_index([g.ravel() for g in grids], shape)
+
+
+def run_points(spec_source: dict[str, Any], indices: np.ndarray, workers: int | None = None) -> np.ndarray:
+    """Summary rows of the points ``indices`` of a spec (what one task computes)."""
+    spec = parse_spec(spec_source)
+    bodies = Bodies.from_parameters([spec.parameters(int(i)) for i in indices])
+    return run_batch(bodies, spec.t_end, spec.dt_out, spec.settings, workers=workers)
+
+
+def _block_dataset(spec: SweepSpec, rows: np.ndarray, shape: tuple[int, ...]) -> Any:
+    import xarray as xr
+
+    dims = spec.dims
+    data = {}
+    for name, col, dtype, *_ in SCALAR_VARIABLES:
+        values = rows[:, col]
+        if dtype != "float64":
+            values = np.where(np.isnan(values), 0, values)
+        data[name] = (dims, values.astype(dtype).reshape(shape))
+    for name, col, *_ in VECTOR_VARIABLES:
+        data[name] = ((*dims, "axis"), rows[:, col:col + 3].reshape(*shape, 3))
+    data["status_reason"] = (dims, _reasons(rows[:, S.S_STATUS].astype(int)).reshape(shape))
+    return xr.Dataset(data)
+
+
+def template(spec: SweepSpec) -> Any:
+    """The empty Dataset of a sweep: coordinates, attributes, NaN/zero data."""
+
+    shape = spec.shape
+    rows = np.full((spec.size, S.N_SUMMARY), np.nan)
+    rows[:, S.S_STATUS] = 0
+    ds = _block_dataset(spec, rows, shape)
+    ds["completed"] = (spec.dims, np.zeros(shape, dtype="int8"))
+    ds["completed"].attrs.update(long_name="1 where the point has been computed", units="1")
+    for name, _, _, units, long_name in SCALAR_VARIABLES:
+        ds[name].attrs.update(units=units, long_name=long_name)
+    for name, _, units, long_name in VECTOR_VARIABLES:
+        ds[name].attrs.update(units=units, long_name=long_name)
+    ds["status_reason"].attrs.update(long_name="why the solver stopped early (empty if status = 0)")
+    for name, enum_type in FLAGS.items():
+        ds[name].attrs.update(flag_values=np.array([int(v) for v in enum_type], dtype="int8"),
+                              flag_meanings=" ".join(v.name.lower() for v in enum_type))
+    if spec.is_grid:
+        for name, values in spec.axes.items():
+            ds = ds.assign_coords({name: (name, values)})
+    else:
+        ds = ds.assign_coords(sample=("sample", np.arange(spec.size)))
+        for k, name in enumerate(spec.design_names):
+            ds = ds.assign_coords({name: ("sample", spec.design[:, k])})
+    ds = ds.assign_coords(axis=("axis", np.array([1, 2, 3], dtype="int8")))
+    ds.attrs.update(
+        title="quasirigid_sim sweep: dissipative Euler equations of a quasi-rigid free body",
+        quasirigid_sim_version=__version__,
+        spec=json.dumps(spec.source, sort_keys=True, default=_jsonable),
+        t_end=spec.t_end, dt_out=spec.dt_out,
+        Conventions="CF-1.10",
+    )
+    return ds
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(type(value).__name__)
+
+
+def _layout(spec: SweepSpec) -> tuple[tuple[int, ...], list[tuple[slice, ...]]]:
+    chunks = chunk_shape(spec.shape, spec.chunk)
+    return chunks, blocks(spec.shape, chunks)
+
+
+def create_store(spec: SweepSpec, out: Path) -> None:
+    """Write the template (metadata and coordinates) of a new store."""
+    ds = template(spec)
+    chunks, _ = _layout(spec)
+    encoding = {}
+    for name, var in ds.data_vars.items():
+        encoding[name] = {"chunks": chunks + ((3,) if "axis" in var.dims else ())}
+    ds.to_zarr(out, mode="w-", compute=True, encoding=encoding, zarr_format=2, consolidated=True)
+
+
+def _pending(spec: SweepSpec, out: Path, resume: bool) -> list[tuple[slice, ...]]:
+    import xarray as xr
+
+    _, all_blocks = _layout(spec)
+    if not resume:
+        return all_blocks
+    stored = xr.open_zarr(out, consolidated=True)
+    if stored.attrs.get("spec") != template_attrs_spec(spec):
+        raise FileExistsError(f"{out} holds a sweep of another spec: --resume needs the same spec")
+    completed = stored["completed"].values
+    return [b for b in all_blocks if not completed[b].all()]
+
+
+def template_attrs_spec(spec: SweepSpec) -> str:
+    """The ``spec`` attribute a store of this spec carries."""
+    return json.dumps(spec.source, sort_keys=True, default=_jsonable)
+
+
+def _write_block(spec: SweepSpec, out: Path, block: tuple[slice, ...], rows: np.ndarray) -> None:
+    import xarray as xr
+
+    shape = tuple(s.stop - s.start for s in block)
+    region = dict(zip(spec.dims, block, strict=True))
+    _block_dataset(spec, rows, shape).to_zarr(out, region=region, mode="r+", consolidated=False)
+    done = xr.Dataset({"completed": (spec.dims, np.ones(shape, dtype="int8"))})
+    done.to_zarr(out, region=region, mode="r+", consolidated=False)
+
+
+class Progress:
+    """A one-line progress bar with ETA on stderr (only on a terminal)."""
+
+    def __init__(self, total: int, enabled: bool | None = None) -> None:
+        self.total = total
+        self.done = 0
+        self.start = time.monotonic()
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+
+    def add(self, n: int) -> None:
+        """Count ``n`` more points done."""
+        self.done += n
+        if not self.enabled:
+            return
+        elapsed = time.monotonic() - self.start
+        frac = self.done / max(self.total, 1)
+        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] {self.done}/{self.total} points  {elapsed:7.1f} s  ETA {eta:7.1f} s")
+        if self.done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]], workers: int | None
+                   ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
+    for block in pending:
+        yield block, run_points(spec.source, block_points(spec, block), workers=workers)
+
+
+def block_points(spec: SweepSpec, block: tuple[slice, ...]) -> np.ndarray:
+    """Flat point indices of a block of the results."""
+    return block_indices(spec.shape, block)
+
+
+def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
+                  ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
+    from dask.distributed import as_completed
+
+    futures = {}
+    for block in pending:
+        # one thread per task on the worker: Dask's worker threads give the parallelism
+        fut = client.submit(run_points, spec.source, block_points(spec, block), 1, pure=False, retries=3)
+        futures[fut] = block
+    for fut in as_completed(futures):
+        yield futures[fut], fut.result()
+
+
+def local_cluster(workers: int) -> Any:
+    """A LocalCluster of worker processes, every server on 127.0.0.1."""
+    from dask.distributed import LocalCluster
+
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                        dashboard_address="127.0.0.1:0", silence_logs=40)
+
+
+def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int | None = None,
+              scheduler: str | None = None, client: Any = None, progress: bool | None = None,
+              on_block: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run every (pending) chunk of ``spec`` into the Zarr store ``out``; returns run figures.
+
+    No ``workers``/``scheduler``/``client``: threads on every local core.
+    ``workers``: a LocalCluster of that many processes. ``scheduler``: an
+    existing cluster's address. ``on_block(n_written)`` is called after each
+    chunk is stored (tests use it to crash on purpose).
+    """
+    out = Path(out)
+    if resume and out.exists():
+        pending = _pending(spec, out, resume=True)
+    else:
+        if out.exists():
+            raise FileExistsError(f"{out} exists: pass --resume to continue it, or choose another path")
+        create_store(spec, out)
+        pending = _pending(spec, out, resume=False)
+    bar = Progress(sum(int(np.prod([s.stop - s.start for s in b])) for b in pending), progress)
+    start = time.monotonic()
+    cluster = None
+    own_client = client is None and bool(workers or scheduler)
+    try:
+        if own_client:
+            from dask.distributed import Client
+
+            if scheduler:
+                client = Client(scheduler, timeout="30s")
+            else:
+                cluster = local_cluster(workers)
+                client = Client(cluster)
+        results = (_dask_results(spec, pending, client) if client is not None
+                   else _local_results(spec, pending, None))
+        written = 0
+        for block, rows in results:
+            _write_block(spec, out, block, rows)
+            written += 1
+            bar.add(rows.shape[0])
+            if on_block is not None:
+                on_block(written)
+    finally:
+        if own_client and client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    import zarr
+
+    zarr.consolidate_metadata(str(out))
+    return {"points": spec.size, "chunks_run": len(pending), "seconds": time.monotonic() - start,
+            "workers": workers or (None if scheduler else default_workers())}

@@ -1,0 +1,316 @@
+"""Sweep specifications: a base run, thresholds and the axes of a grid or a random design.
+
+A spec (YAML)::
+
+    base: {preset: case_e, t_end: 300}     # or {file: my.yaml}; any parameter key overrides
+    thresholds: {relaxed_angle_deg: 5}     # optional (see DetectorSettings)
+    axes:                                  # a grid: the product of the axes
+      d: [0.0, 0.05, 0.1, 0.2, 0.4]
+      gamma: {linspace: [0.0, 0.5, 6]}     # start, stop, count (logspace: exponents)
+    # or instead of axes: samples: {n: 1000, seed: 7, design: lhs, ranges: {d2: [0, 0.4]}}
+
+Axis names are the parameter-file names; ``d1 d2 d3`` (and ``gamma1..3``,
+``sigma1..3``, ``rest_moments1..3``, ``box_sides1..3``) are one component of
+a per-axis parameter, the others taken from the base; ``angular_momentum_norm``
+scales S; ``tilt`` sets Λ(0) = (π/2, 0, tilt). Every error is a
+:class:`SpecError` naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.config import ConfigError, preset_path, read_parameter_file, split_parameters
+from ..core.parameters import ParameterError, SimParameters, rest_moments_of_box
+from ..core.run import sample_count
+from ..core.summary import DetectorSettings
+
+PER_AXIS = ("d", "gamma", "sigma", "rest_moments", "box_sides")
+SCALARS = ("d", "gamma", "sigma", "mass", "rtol", "atol", "angular_momentum_norm", "tilt")
+AXIS_NAMES = SCALARS + tuple(f"{k}{i}" for k in PER_AXIS for i in (1, 2, 3))
+DESIGNS = ("lhs", "random")
+DEFAULT_T_END, DEFAULT_DT_OUT = 300.0, 0.05
+#: thresholds a spec may set (degrees are converted), with DetectorSettings' names
+THRESHOLDS = ("flip_threshold", "relaxed_angle_deg", "hold_time", "fit_max", "fit_min",
+              "fit_min_samples", "fit_min_efolds")
+TOP_KEYS = ("base", "axes", "samples", "thresholds", "chunk")
+DEFAULT_CHUNK = 256
+
+
+class SpecError(ValueError):
+    """A bad sweep spec: ``key`` and what it allows."""
+
+    def __init__(self, key: str, allowed: str, value: Any = None) -> None:
+        self.key = key
+        shown = "" if value is None else f" = {value!r}"
+        super().__init__(f"sweep spec: '{key}'{shown} is invalid: allowed {allowed}")
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SpecError(key, "a finite number", value)
+    return float(value)
+
+
+def _axis_values(name: str, value: Any) -> np.ndarray:
+    key = f"axes.{name}"
+    if isinstance(value, list):
+        if not value:
+            raise SpecError(key, "a non-empty list of numbers, or {linspace|logspace: [start, stop, count]}")
+        return np.array([_number(key, v) for v in value])
+    if isinstance(value, Mapping) and len(value) == 1:
+        (kind, args), = value.items()
+        if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
+            start, stop = _number(key, args[0]), _number(key, args[1])
+            count = args[2]
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise SpecError(f"{key}.{kind}", "[start, stop, count] with an integer count ≥ 1", args)
+            return (np.linspace if kind == "linspace" else np.logspace)(start, stop, count)
+    raise SpecError(key, "a list of numbers, or {linspace: [start, stop, count]} or "
+                    "{logspace: [start_exponent, stop_exponent, count]}", value)
+
+
+@dataclasses.dataclass
+class SweepSpec:
+    """A parsed, validated spec. ``axes`` for a grid, else ``design`` (n × k) for samples."""
+
+    base_values: dict[str, Any]
+    base: SimParameters
+    t_end: float
+    dt_out: float
+    settings: DetectorSettings
+    axes: dict[str, np.ndarray]
+    design: np.ndarray | None
+    design_names: tuple[str, ...]
+    chunk: int
+    source: dict[str, Any]
+
+    @property
+    def is_grid(self) -> bool:
+        """True for a grid (one dimension per axis), False for a random design (dimension ``sample``)."""
+        return self.design is None
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Dimension names of the results."""
+        return tuple(self.axes) if self.is_grid else ("sample",)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the results (without the ``axis`` dimension)."""
+        return tuple(v.size for v in self.axes.values()) if self.is_grid else (self.design.shape[0],)
+
+    @property
+    def size(self) -> int:
+        """Number of points."""
+        return int(np.prod(self.shape))
+
+    def point(self, flat: int) -> dict[str, float]:
+        """Swept values of point ``flat`` (C order over the grid, or the sample index)."""
+        if self.is_grid:
+            index = np.unravel_index(flat, self.shape)
+            return {name: float(values[i]) for (name, values), i in zip(self.axes.items(), index, strict=True)}
+        return {name: float(v) for name, v in zip(self.design_names, self.design[flat], strict=True)}
+
+    def parameters(self, flat: int) -> SimParameters:
+        """The validated parameters of point ``flat``."""
+        return point_parameters(self.base_values, self.base, self.point(flat))
+
+
+def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
+                     swept: Mapping[str, float]) -> SimParameters:
+    """Parameters of the base with the swept values applied (see the module docstring)."""
+    values = dict(base_values)
+    triples = {"d": base.d.copy(), "gamma": base.gamma.copy(), "sigma": base.sigma.copy(),
+               "rest_moments": base.rest_moments.copy(),
+               "box_sides": np.sqrt(12.0 * base.rest_moments / base.mass)}
+    changed: set[str] = set()
+    for name, value in swept.items():
+        if name in ("d", "gamma", "sigma"):
+            triples[name][:] = value
+            changed.add(name)
+        elif name[:-1] in PER_AXIS and name[-1] in "123":
+            triples[name[:-1]][int(name[-1]) - 1] = value
+            changed.add(name[:-1])
+        elif name == "angular_momentum_norm":
+            s = base.angular_momentum
+            values["angular_momentum"] = (s / np.linalg.norm(s) * value).tolist()
+        elif name == "tilt":
+            values["initial_rotvec"] = [math.pi / 2, 0.0, value]
+        else:
+            values[name] = value
+    for key in ("d", "gamma", "sigma"):
+        if key in changed:
+            values.pop(f"{key}_axes", None)
+            values[key] = triples[key].tolist()
+    if "box_sides" in changed:
+        values.pop("box_sides", None)
+        values["rest_moments"] = rest_moments_of_box(triples["box_sides"], values.get("mass", base.mass)).tolist()
+    elif "rest_moments" in changed:
+        values.pop("box_sides", None)
+        values["rest_moments"] = triples["rest_moments"].tolist()
+    return SimParameters.from_mapping(values)
+
+
+def _base(raw: Any) -> tuple[dict[str, Any], float, float]:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise SpecError("base", "a mapping {preset: NAME | file: PATH, t_end, dt_out, <parameter>: value}", raw)
+    raw = dict(raw)
+    values: dict[str, Any] = {}
+    if "preset" in raw and "file" in raw:
+        raise SpecError("base", "either preset or file, not both")
+    source = raw.pop("preset", None) or raw.pop("file", None)
+    if source is not None:
+        try:
+            values = read_parameter_file(preset_path(str(source)))
+        except ConfigError as err:
+            raise SpecError("base.preset" if "/" not in str(source) else "base.file", err.allowed, source) from None
+    values.update(raw)
+    t_end = _number("base.t_end", values.pop("t_end", DEFAULT_T_END))
+    dt_out = _number("base.dt_out", values.pop("dt_out", DEFAULT_DT_OUT))
+    try:
+        sample_count(t_end, dt_out)
+    except ParameterError as err:
+        raise SpecError(f"base.{err.name}", err.allowed, err.value) from None
+    return values, t_end, dt_out
+
+
+def _settings(raw: Any) -> DetectorSettings:
+    if raw is None:
+        return DetectorSettings()
+    if not isinstance(raw, Mapping):
+        raise SpecError("thresholds", "a mapping of " + ", ".join(THRESHOLDS), raw)
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in THRESHOLDS:
+            raise SpecError(f"thresholds.{key}", "one of " + ", ".join(THRESHOLDS))
+        x = _number(f"thresholds.{key}", value)
+        if x <= 0 and key != "fit_min_efolds":
+            raise SpecError(f"thresholds.{key}", "a number > 0", value)
+        if key == "relaxed_angle_deg":
+            kwargs["relaxed_angle"] = math.radians(x)
+        elif key == "fit_min_samples":
+            kwargs[key] = int(x)
+        else:
+            kwargs[key] = x
+    return DetectorSettings(**kwargs)
+
+
+def _check_axis_name(key: str, name: Any) -> str:
+    if name not in AXIS_NAMES:
+        raise SpecError(key, "one of " + ", ".join(AXIS_NAMES), name)
+    return name
+
+
+def parse_spec(raw: Any) -> SweepSpec:
+    """Validate a spec mapping (as loaded from YAML); raises :class:`SpecError`."""
+    if not isinstance(raw, Mapping):
+        raise SpecError("spec", "a mapping with keys " + ", ".join(TOP_KEYS))
+    for key in raw:
+        if key not in TOP_KEYS:
+            raise SpecError(str(key), "a top-level key: " + ", ".join(TOP_KEYS))
+    base_values, t_end, dt_out = _base(raw.get("base"))
+    try:
+        base = split_parameters(base_values)[0]
+    except ParameterError as err:
+        raise SpecError(f"base.{err.name}", err.allowed, err.value) from None
+    base_values = {k: v for k, v in base_values.items() if k in SimParameters.KEYS}
+    settings = _settings(raw.get("thresholds"))
+    chunk = raw.get("chunk", DEFAULT_CHUNK)
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise SpecError("chunk", "an integer ≥ 1 (points per task and per Zarr chunk)", chunk)
+    has_axes, has_samples = "axes" in raw, "samples" in raw
+    if has_axes == has_samples:
+        raise SpecError("axes", "exactly one of 'axes' (a grid) or 'samples' (a random design)")
+    axes: dict[str, np.ndarray] = {}
+    design = None
+    names: tuple[str, ...] = ()
+    if has_axes:
+        if not isinstance(raw["axes"], Mapping) or not raw["axes"]:
+            raise SpecError("axes", "a mapping {parameter: values}", raw["axes"])
+        for name, value in raw["axes"].items():
+            axes[_check_axis_name(f"axes.{name}", name)] = _axis_values(name, value)
+        for name, values in axes.items():   # each value on its own, over the base
+            for v in values:
+                _validate_point(base_values, base, {name: float(v)}, f"axes.{name}")
+    else:
+        design, names = _design(raw["samples"], base_values, base)
+    return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, dict(raw))
+
+
+def _validate_point(base_values: Mapping[str, Any], base: SimParameters, swept: Mapping[str, float],
+                    key: str) -> None:
+    try:
+        point_parameters(base_values, base, swept)
+    except ParameterError as err:
+        raise SpecError(key, f"values for which {err.name} is {err.allowed}", list(swept.values())) from None
+
+
+def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tuple[np.ndarray, tuple[str, ...]]:
+    if not isinstance(raw, Mapping):
+        raise SpecError("samples", "{n: COUNT, seed: INT, design: lhs | random, ranges: {name: [low, high]}}", raw)
+    for key in raw:
+        if key not in ("n", "seed", "design", "ranges"):
+            raise SpecError(f"samples.{key}", "one of n, seed, design, ranges")
+    n, seed = raw.get("n"), raw.get("seed", 0)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise SpecError("samples.n", "an integer ≥ 1", n)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SpecError("samples.seed", "an integer ≥ 0", seed)
+    kind = raw.get("design", "lhs")
+    if kind not in DESIGNS:
+        raise SpecError("samples.design", " | ".join(DESIGNS), kind)
+    ranges = raw.get("ranges")
+    if not isinstance(ranges, Mapping) or not ranges:
+        raise SpecError("samples.ranges", "a mapping {parameter: [low, high]}", ranges)
+    names = tuple(_check_axis_name(f"samples.ranges.{k}", k) for k in ranges)
+    bounds = []
+    for name in names:
+        pair = ranges[name]
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise SpecError(f"samples.ranges.{name}", "[low, high]", pair)
+        lo, hi = _number(f"samples.ranges.{name}", pair[0]), _number(f"samples.ranges.{name}", pair[1])
+        if not lo <= hi:
+            raise SpecError(f"samples.ranges.{name}", "[low, high] with low ≤ high", pair)
+        bounds.append((lo, hi))
+    for corner in itertools.product(*bounds):   # the box is valid if its corners are (ranges are boxes)
+        _validate_point(base_values, base, dict(zip(names, corner, strict=True)), "samples.ranges")
+    if kind == "lhs":
+        from scipy.stats import qmc
+
+        unit = qmc.LatinHypercube(d=len(names), seed=np.random.default_rng(seed)).random(n)
+    else:
+        unit = np.random.default_rng(seed).random((n, len(names)))
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    return lo + unit * (hi - lo), names
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a spec file (YAML)."""
+    import yaml
+
+    from ..core.config import load_yaml
+
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except OSError as err:
+        raise SpecError("spec", f"a readable file ({err.strerror})", str(path)) from None
+    except UnicodeDecodeError:
+        raise SpecError("spec", "a UTF-8 text file", str(path)) from None
+    try:
+        raw = load_yaml(text)
+    except yaml.YAMLError as err:
+        where = getattr(err, "problem_mark", None)
+        line = f" (line {where.line + 1})" if where is not None else ""
+        raise SpecError("spec", f"valid YAML{line}", str(path)) from None
+    return parse_spec(raw)
