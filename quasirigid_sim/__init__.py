@@ -1,7 +1,7 @@
 """quasirigid_sim: dissipative Euler equations of a quasi-rigid free body.
 
 The physics core (re-exported here) imports no ROS; the ROS 2 node lives in
-:mod:`quasirigid_sim.node` and the MCAP / rerun telemetry in
+:mod:`quasirigid_sim.ros.node` and the MCAP / rerun telemetry in
 :mod:`quasirigid_sim.telemetry`.
 """
 

@@ -1,9 +1,9 @@
 """A plain implementation of the source's equations with scipy's solve_ivp.
 
-Written straight from MODEL.md in the source's own variables (rotation vector
+Written straight from docs/physics.md in the source's own variables (rotation vector
 Λ with B(Λ), moments M, dilational momentum Π = dM/dt), numpy only, no
 compiled code and nothing shared with the package. Λ is kept at |Λ| ≤ π by
-the MODEL.md substitution Λ → Λ (1 − 2π/|Λ|) at a terminal event. Used by the
+the substitution Λ → Λ (1 − 2π/|Λ|) at a terminal event. Used by the
 tests as an independent check and by benchmarks/bench_core.py as the baseline.
 """
 

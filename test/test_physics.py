@@ -1,4 +1,4 @@
-"""The core held to the physics of MODEL.md."""
+"""The core held to the physics of docs/physics.md."""
 
 from __future__ import annotations
 
