@@ -51,12 +51,14 @@ def run_body(y0, p, rtol, atol, t_end, dt_out, n_samples, g, max_steps, out):  #
     dy = np.empty(N_STATE)
     F = np.empty((dop853.N_DENSE, N_STATE))
     sample = np.empty(N_STATE)
+    n = np.empty(3)
+    inertia = np.empty(3)
     o = np.empty(N_OBSERVER)
     init_observer(o)
     t = 0.0
     i = 0
     while i < n_samples and min(dt_out * i, t_end) <= t:
-        observe(o, min(dt_out * i, t_end), y, p, g)
+        observe(o, min(dt_out * i, t_end), y, p, g, n, inertia)
         i += 1
     h_abs = dop853.initial_step(y, f, p, max(t_end, 1e-12), rtol, atol)
     status = dop853.OK
@@ -77,7 +79,7 @@ def run_body(y0, p, rtol, atol, t_end, dt_out, n_samples, g, max_steps, out):  #
             while i < n_samples and min(dt_out * i, t_end) <= t_new:
                 ts = min(dt_out * i, t_end)
                 dop853.dense_eval(F, y, (ts - t) / h, sample)
-                observe(o, ts, sample, p, g)
+                observe(o, ts, sample, p, g, n, inertia)
                 i += 1
         st = dop853.accept(y, f, y_new, K, p)
         t = t_new

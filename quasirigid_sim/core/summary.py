@@ -170,10 +170,11 @@ def polhode(n, inertia):  # pragma: no cover - compiled
 
 
 @kernel
-def observe(o, t, y, p, g):  # pragma: no cover - compiled
-    """Feed the sample (t, y) to the observer state ``o`` (settings ``g``)."""
-    n = np.empty(3)
-    inertia = np.empty(3)
+def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
+    """Feed the sample (t, y) to the observer state ``o`` (settings ``g``).
+
+    ``n`` and ``inertia`` are scratch triples (allocated once per run, not per sample).
+    """
     _alignment(y, p, n, inertia)
     x = n[1]
     angle = np.arccos(min(abs(n[0]), 1.0))
@@ -236,8 +237,10 @@ def observe(o, t, y, p, g):  # pragma: no cover - compiled
 @kernel
 def observe_all(o, ts, ys, p, g):  # pragma: no cover - compiled
     """Feed every sample of a stored run."""
+    n = np.empty(3)
+    inertia = np.empty(3)
     for i in range(ts.size):
-        observe(o, ts[i], ys[i], p, g)
+        observe(o, ts[i], ys[i], p, g, n, inertia)
 
 
 @kernel
