@@ -110,7 +110,7 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
                    help="the source's Λ(0) = (π/2, 0, 0): e₂ exactly on S, an unstable "
                         "equilibrium whose first flip depends on round-off")
     g.add_argument("--rtol", type=float, help="relative tolerance, 1e-14 … 1e-3 (default 1e-10)")
-    g.add_argument("--atol", type=float, help="absolute tolerance, (0, 1e-3] (default 1e-12)")
+    g.add_argument("--atol", type=float, help="absolute tolerance, 1e-20 … 1e-3 (default 1e-12)")
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -307,6 +307,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # stdout closed early (`| head`): not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from quasirigid_sim import CSV_COLUMNS, load_config, preset_path, simulate
+from quasirigid_sim.cli import main
 
 
 def cli(*args, cwd=None):
@@ -115,3 +116,35 @@ def test_help_lists_the_commands_and_flags():
     for flag in ("--config", "--model", "--d", "--gamma", "--sigma", "--initial-rotvec", "--t-end",
                  "--dt-out", "--rtol", "--csv", "--exact-initial-state"):
         assert flag in proc.stdout
+
+
+def test_tiny_sigma_runs_and_atol_outside_its_range_is_refused(capsys):
+    # sigma 1e-9 used to raise ZeroDivisionError inside the compiled stages
+    assert main(["run", "--sigma", "1e-9", "--t-end", "1", "--no-progress"]) == 0
+    assert main(["run", "--atol", "1e-21", "--t-end", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "'atol'" in err and "[1e-20, 1e-3]" in err
+    assert main(["run", "--atol", "1e-20", "--t-end", "1", "--no-progress"]) == 0
+
+
+def test_parameter_files_follow_ros_number_rules_and_bad_files_are_one_line(tmp_path, capsys):
+    good = tmp_path / "good.yaml"
+    good.write_text("/**:\n  ros__parameters:\n    sigma: 1e-3\n    d: 2e-1\n")
+    assert main(["run", "--config", str(good), "--t-end", "1", "--no-progress"]) == 0
+    from quasirigid_sim.core.config import load_config
+
+    params, _, _ = load_config(good)
+    assert np.allclose(params.sigma, 1e-3) and np.allclose(params.d, 0.2)
+    capsys.readouterr()
+    bad = tmp_path / "bad.yaml"
+    for content in (b"/**:\n  ros__parameters:\n    sigma: 0.1\n\xff\n", b"/**:\n  ros__parameters:\n    d: [0.1\n"):
+        bad.write_bytes(content)
+        assert main(["run", "--config", str(bad)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and "UTF-8" in lines[0] and "valid YAML" in lines[1] and "line 4" in lines[1]
+
+
+def test_closed_stdout_is_not_a_traceback(tmp_path):
+    cmd = f"{sys.executable} -m quasirigid_sim.cli run --preset case_e --t-end 5 --no-progress | head -c 1"
+    out = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "Traceback" not in out.stderr

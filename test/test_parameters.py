@@ -52,7 +52,7 @@ def test_per_axis_form_overrides_isotropic():
     ({"initial_rotvec": [0, 0, float("inf")]}, "initial_rotvec", "finite"),
     ({"model": "rigid"}, "model", "dissipative | euler"),
     ({"rtol": 1.0}, "rtol", "[1e-14, 1e-3]"),
-    ({"atol": 0.0}, "atol", "(0, 1e-3]"),
+    ({"atol": 0.0}, "atol", "[1e-20, 1e-3]"),
     ({"initial_moments": [0.1, 0.0, 1]}, "initial_moments", "> 0"),
     ({"colour": 3}, "colour", "one of"),
 ])

@@ -246,7 +246,8 @@ def validate(p: SimParameters) -> None:
     if not 1e-14 <= rtol <= 1e-3:
         raise ParameterError("rtol", p.rtol, "a finite number in [1e-14, 1e-3]")
     setter(p, "rtol", rtol)
-    atol = _as_float("atol", p.atol, "a finite number in (0, 1e-3]")
-    if not 0 < atol <= 1e-3:
-        raise ParameterError("atol", p.atol, "a finite number in (0, 1e-3]")
+    # below ~1e-20 the error scale of a component that starts at 0 is sub-round-off: no step passes
+    atol = _as_float("atol", p.atol, "a finite number in [1e-20, 1e-3]")
+    if not 1e-20 <= atol <= 1e-3:
+        raise ParameterError("atol", p.atol, "a finite number in [1e-20, 1e-3]")
     setter(p, "atol", atol)

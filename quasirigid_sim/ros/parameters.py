@@ -102,7 +102,7 @@ DECLARATIONS = (
                   "initial rotation vector Lambda(0), body to lab; the source's exact state is "
                   "[1.5707963267948966, 0.0, 0.0] (unstable: e2 exactly on S)"),
     NodeParameter("rtol", 1e-10, "double", RESET, "integrator relative tolerance", 1e-14, 1e-3),
-    NodeParameter("atol", 1e-12, "double", RESET, "integrator absolute tolerance", 1e-300, 1e-3),
+    NodeParameter("atol", 1e-12, "double", RESET, "integrator absolute tolerance", 1e-20, 1e-3),
     NodeParameter("publish_rate", 100.0, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
                   0.1, 1000.0),
     NodeParameter("real_time_factor", 1.0, "double", RUNTIME,
