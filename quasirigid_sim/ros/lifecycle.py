@@ -34,13 +34,14 @@ def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None 
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        if rclpy.ok():
-            raise
-        # the signal shut the context down in the middle of a publish: a clean stop
     except (ParameterError, ParameterException) as err:
         print(f"{program}: error: {err}", file=sys.stderr)
         status = 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # the signal shut the context down in the middle of a publish or a take
+        # (rclpy then raises RCLError or a bare RuntimeError): a clean stop
     finally:
         if node is not None:
             node.close()
