@@ -17,6 +17,7 @@ from typing import Any
 from . import __version__
 from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from .core.parameters import ParameterError, SimParameters
+from .progress import Progress
 from .sweep.spec import SpecError
 
 DEFAULT_T_END = 300.0
@@ -178,24 +179,6 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _Progress:
-    def __init__(self, t_end: float, enabled: bool) -> None:
-        self.t_end = t_end
-        self.enabled = enabled
-        self.start = time.monotonic()
-
-    def __call__(self, t: float) -> None:
-        if not self.enabled:
-            return
-        frac = min(t / self.t_end, 1.0)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] t = {t:9.2f} / {self.t_end:g}  "
-                         f"{time.monotonic() - self.start:6.1f} s")
-        if frac >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 def _number(values: dict[str, Any], key: str, default: float) -> float:
     value = values.get(key, default)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -211,8 +194,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     t_end = args.t_end if args.t_end is not None else _number(run, "t_end", DEFAULT_T_END)
     dt_out = args.dt_out if args.dt_out is not None else _number(run, "dt_out", DEFAULT_DT_OUT)
     sample_times(t_end, dt_out)  # validate before starting
-    progress = _Progress(t_end, enabled=not args.no_progress and sys.stderr.isatty())
-    result = simulate(params, t_end, dt_out, progress=progress)
+    bar = Progress(t_end, "time units", enabled=False if args.no_progress else None)
+    result = simulate(params, t_end, dt_out, progress=bar.update)
     summary = result.summary()
     if args.csv:
         result.trajectory.write_csv(args.csv)

@@ -17,7 +17,7 @@ import enum
 import numpy as np
 
 from . import dop853_tables as tables
-from ._compiled import kernel
+from ._compiled import inline_kernel, kernel
 from .equations import rhs
 from .layout import N_STATE, P_MOMENT_LIMIT, SHAPE_0
 
@@ -84,6 +84,16 @@ def initial_step(y: np.ndarray, f: np.ndarray, p: np.ndarray, interval: float,
     return min(100 * h0, h1, interval)
 
 
+@inline_kernel
+def _combine(y, h, K, weights, rows, out):  # pragma: no cover - compiled
+    """out = y + h Σ_{j < rows} weights[j] K[j]: a stage argument or the new state."""
+    for k in range(y.size):
+        acc = 0.0
+        for j in range(rows):
+            acc += K[j, k] * weights[j]
+        out[k] = y[k] + h * acc
+
+
 @kernel
 def step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy):  # pragma: no cover - compiled
     """Try steps from (t, y) until one is accepted (at most to ``t_bound``).
@@ -106,18 +116,10 @@ def step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy):  # pragma: 
         h_abs = abs(h)
         K[0, :] = f
         for s in range(1, N_STAGES):
-            for k in range(n):
-                acc = 0.0
-                for j in range(s):
-                    acc += K[j, k] * A[s, j]
-                arg[k] = y[k] + h * acc
+            _combine(y, h, K, A[s], s, arg)
             rhs(arg, p, dy)
             K[s, :] = dy
-        for k in range(n):
-            acc = 0.0
-            for j in range(N_STAGES):
-                acc += K[j, k] * B[j]
-            y_new[k] = y[k] + h * acc
+        _combine(y, h, K, B, N_STAGES, y_new)
         rhs(y_new, p, dy)
         K[N_STAGES, :] = dy
         nfev += N_STAGES
@@ -160,11 +162,7 @@ def dense_prepare(y, y_new, h, p, K, F, arg, dy):  # pragma: no cover - compiled
     n = y.size
     for s in range(N_EXTRA):
         row = N_STAGES + 1 + s
-        for k in range(n):
-            acc = 0.0
-            for j in range(row):
-                acc += K[j, k] * A_EXTRA[s, j]
-            arg[k] = y[k] + h * acc
+        _combine(y, h, K, A_EXTRA[s], row, arg)
         rhs(arg, p, dy)
         K[row, :] = dy
     for k in range(n):

@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 from ._compiled import kernel
+from .dop853 import MAX_STEPS
 from .equations import body_angular_momentum, derived
 from .layout import (
     D_K_DIL,
@@ -113,7 +114,6 @@ N_SUMMARY = 24
 _V_FLIPPING, _V_RELAXED, _V_PRECESSING, _V_INTERMEDIATE, _V_MINOR, _V_BLEW_UP, _V_UNFINISHED = (
     int(v) for v in Verdict)
 _F_OK, _F_NOT_REACHED, _F_TOO_SHORT, _F_NOT_RELAXING = (int(v) for v in TailFit)
-_STATUS_MAX_STEPS = 4  # dop853.SolverStatus.MAX_STEPS (dop853 imports nothing from here)
 
 
 def new_observer() -> np.ndarray:
@@ -257,7 +257,7 @@ def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - comp
         interval = o[O_FIRST_FLIP]
     recent = flips > 0 and t - o[O_LAST_FLIP] <= max(g[G_HOLD], 2.0 * interval, t / 3.0)
     crossing = e2_amplitude > g[G_FLIP] or abs(n[1]) > g[G_FLIP]
-    if status == _STATUS_MAX_STEPS:
+    if status == MAX_STEPS:
         verdict = _V_UNFINISHED
     elif status != 0:
         verdict = _V_BLEW_UP

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -28,6 +27,7 @@ from ..core.batch import Bodies, default_workers, run_batch
 from ..core.dop853 import SolverStatus
 from ..core.integrator import failure_reason
 from ..core.summary import TailFit, Verdict
+from ..progress import Progress
 from .spec import SweepSpec, parse_spec
 
 #: scalar summary variables: (name, summary column, dtype, units, long_name)
@@ -142,7 +142,7 @@ def template(spec: SweepSpec) -> Any:
     ds.attrs.update(
         title="quasirigid_sim sweep: dissipative Euler equations of a quasi-rigid free body",
         quasirigid_sim_version=__version__,
-        spec=json.dumps(spec.source, sort_keys=True, default=_jsonable),
+        spec=spec_attribute(spec),
         t_end=spec.t_end, dt_out=spec.dt_out,
         Conventions="CF-1.10",
     )
@@ -170,22 +170,20 @@ def create_store(spec: SweepSpec, out: Path) -> None:
     ds.to_zarr(out, mode="w-", compute=True, encoding=encoding, zarr_format=2, consolidated=True)
 
 
-def _pending(spec: SweepSpec, out: Path, resume: bool) -> list[tuple[slice, ...]]:
+def spec_attribute(spec: SweepSpec) -> str:
+    """The ``spec`` attribute of a store: the spec as given, as sorted JSON."""
+    return json.dumps(spec.source, sort_keys=True, default=_jsonable)
+
+
+def _pending(spec: SweepSpec, out: Path) -> list[tuple[slice, ...]]:
+    """The chunks of an existing store whose points are not all completed."""
     import xarray as xr
 
-    _, all_blocks = _layout(spec)
-    if not resume:
-        return all_blocks
     stored = xr.open_zarr(out, consolidated=True)
-    if stored.attrs.get("spec") != template_attrs_spec(spec):
+    if stored.attrs.get("spec") != spec_attribute(spec):
         raise FileExistsError(f"{out} holds a sweep of another spec: --resume needs the same spec")
     completed = stored["completed"].values
-    return [b for b in all_blocks if not completed[b].all()]
-
-
-def template_attrs_spec(spec: SweepSpec) -> str:
-    """The ``spec`` attribute a store of this spec carries."""
-    return json.dumps(spec.source, sort_keys=True, default=_jsonable)
+    return [b for b in _layout(spec)[1] if not completed[b].all()]
 
 
 def _write_block(spec: SweepSpec, out: Path, block: tuple[slice, ...], rows: np.ndarray) -> None:
@@ -198,39 +196,10 @@ def _write_block(spec: SweepSpec, out: Path, block: tuple[slice, ...], rows: np.
     done.to_zarr(out, region=region, mode="r+", consolidated=False)
 
 
-class Progress:
-    """A one-line progress bar with ETA on stderr (only on a terminal)."""
-
-    def __init__(self, total: int, enabled: bool | None = None) -> None:
-        self.total = total
-        self.done = 0
-        self.start = time.monotonic()
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-
-    def add(self, n: int) -> None:
-        """Count ``n`` more points done."""
-        self.done += n
-        if not self.enabled:
-            return
-        elapsed = time.monotonic() - self.start
-        frac = self.done / max(self.total, 1)
-        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] {self.done}/{self.total} points  {elapsed:7.1f} s  ETA {eta:7.1f} s")
-        if self.done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
-def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]], workers: int | None
+def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
                    ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
-    for block in pending:
-        yield block, run_points(spec.source, block_points(spec, block), workers=workers)
-
-
-def block_points(spec: SweepSpec, block: tuple[slice, ...]) -> np.ndarray:
-    """Flat point indices of a block of the results."""
-    return block_indices(spec.shape, block)
+    for block in pending:   # each block on every local core
+        yield block, run_points(spec.source, block_indices(spec.shape, block))
 
 
 def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
@@ -240,7 +209,7 @@ def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
     futures = {}
     for block in pending:
         # one thread per task on the worker: Dask's worker threads give the parallelism
-        fut = client.submit(run_points, spec.source, block_points(spec, block), 1, pure=False, retries=3)
+        fut = client.submit(run_points, spec.source, block_indices(spec.shape, block), 1, pure=False, retries=3)
         futures[fut] = block
     for fut in as_completed(futures):
         yield futures[fut], fut.result()
@@ -266,13 +235,13 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
     """
     out = Path(out)
     if resume and out.exists():
-        pending = _pending(spec, out, resume=True)
+        pending = _pending(spec, out)
     else:
         if out.exists():
             raise FileExistsError(f"{out} exists: pass --resume to continue it, or choose another path")
         create_store(spec, out)
-        pending = _pending(spec, out, resume=False)
-    bar = Progress(sum(int(np.prod([s.stop - s.start for s in b])) for b in pending), progress)
+        pending = _layout(spec)[1]
+    bar = Progress(sum(int(np.prod([s.stop - s.start for s in b])) for b in pending), "points", progress)
     start = time.monotonic()
     cluster = None
     own_client = client is None and bool(workers or scheduler)
@@ -286,7 +255,7 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
                 cluster = local_cluster(workers)
                 client = Client(cluster)
         results = (_dask_results(spec, pending, client) if client is not None
-                   else _local_results(spec, pending, None))
+                   else _local_results(spec, pending))
         written = 0
         for block, rows in results:
             _write_block(spec, out, block, rows)
