@@ -15,7 +15,6 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
     ],
-    package_data={package_name: ["config/*.yaml"]},
     install_requires=["setuptools", "numpy", "scipy", "numba", "PyYAML", "matplotlib"],
     extras_require={
         "telemetry": ["mcap", "mcap-ros2-support", "rerun-sdk==0.41.*"],
@@ -33,8 +32,8 @@ setup(
     entry_points={
         "console_scripts": [
             "quasirigid-sim = quasirigid_sim.cli:main",
-            "sim_node = quasirigid_sim.ros.node:main",
-            "recorder_node = quasirigid_sim.telemetry.recorder_node:main",
+            "sim_node = quasirigid_sim.nodes.sim_node:main",
+            "recorder_node = quasirigid_sim.nodes.recorder_node:main",
         ],
     },
 )

@@ -1,4 +1,4 @@
-"""ROS 2 adapter: the ``sim_node`` node, its parameters and its messages.
+"""ROS 2 adapter: the topic table and messages, the node's parameters, the node lifecycle.
 
-Imports rclpy; the physics core (:mod:`quasirigid_sim.core`) does not.
+Imports rclpy and the core only; the executables are in :mod:`quasirigid_sim.nodes`.
 """

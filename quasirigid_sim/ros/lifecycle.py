@@ -9,11 +9,8 @@ from typing import Any
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from ..core.parameters import ParameterError
-
-RCLError = _rclpy.RCLError
 
 
 def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None = None) -> int:

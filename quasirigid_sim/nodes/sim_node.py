@@ -29,9 +29,10 @@ from std_srvs.srv import SetBool, Trigger
 from ..core.analysis import Event, EventDetector, EventKind
 from ..core.integrator import BlowUpError, Integrator
 from ..core.parameters import ParameterError, SimParameters
-from . import messages
-from .lifecycle import RCLError, run_node
-from .parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
+from ..ros import messages
+from ..ros.lifecycle import run_node
+from ..ros.parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
+from ..telemetry.sink import TelemetrySink
 
 NODE_NAME = "quasirigid_sim"
 # parameters that the integrator takes on the very next step
@@ -52,7 +53,7 @@ class SimNode(Node):
         self._real_time_factor = float(self._values["real_time_factor"])
         self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
                                   for t in messages.TOPICS}
-        self.sinks: list[Any] = []   # telemetry writers: write(topic_name, msg, t)
+        self.sinks: list[TelemetrySink] = []
         self._open_sinks()
         self._builder = messages.MessageBuilder(self._frame_id)
         self._ticks = 0
@@ -158,10 +159,10 @@ class SimNode(Node):
         while not self._stop.is_set() and self.context.ok():
             try:
                 self._tick()
-            except RCLError:
+            except Exception:
                 if self.context.ok():
                     raise
-                return  # shut down in the middle of a publish
+                return  # shut down in the middle of a publish (rclpy raises its RCLError)
             if self._real_time_factor == 0 and not self._paused and self._failed is None:
                 deadline = time.perf_counter()
                 time.sleep(0)  # as fast as possible, but let the executor thread in
