@@ -33,6 +33,13 @@ def case_params():
     return make
 
 
+def pytest_collection_modifyitems(config, items):
+    """Subprocess ROS tests are slow too: `pytest -m "not slow"` is the quick in-process subset."""
+    for item in items:
+        if item.get_closest_marker("ros"):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(scope="session")
 def ros_domain(tmp_path_factory):
     """A private DDS domain on localhost; refuses to run ROS otherwise."""

@@ -76,6 +76,7 @@ def test_bad_input_is_one_line_and_exit_2(args, fragment):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_yaml_with_unknown_key_or_bad_value_is_rejected(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    d: 0.1\n    dee: 0.2\n")
@@ -98,6 +99,7 @@ def test_presets_carry_an_explicit_tilt_and_load_as_ros_parameter_files():
         assert "/**:" in text and "ros__parameters:" in text
 
 
+@pytest.mark.slow
 def test_paper_writes_figure_and_a_table_that_states_the_claim(tmp_path):
     proc = cli("paper", "--out", tmp_path)
     assert proc.returncode == 0, proc.stderr

@@ -199,6 +199,7 @@ def test_moments_respect_the_energy_bound(case_params):
         assert np.all(np.abs(traj.moments - params.rest_moments) <= bound)
 
 
+@pytest.mark.slow
 def test_step_limit_is_its_own_status_not_a_blow_up_and_no_nan_is_returned():
     params = SimParameters(angular_momentum=[0, 0, 1e8], initial_rotvec=[np.pi / 2, 0, 0.01])
     result = simulate(params, 10.0, 0.1)

@@ -113,6 +113,7 @@ def test_non_utf8_or_malformed_spec_and_existing_output_are_refused(tmp_path, ca
     assert len(lines) == 3 and "UTF-8" in lines[0] and "YAML" in lines[1] and "--resume" in lines[2]
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_gives_the_same_dataset_bit_for_bit(tmp_path):
     spec = {"base": {"preset": "case_e", "t_end": 400.0},
             "axes": {"d": np.linspace(0.0, 0.4, 12).tolist(), "gamma": [0.0, 0.05, 0.5, 1.0]}, "chunk": 2}
@@ -139,6 +140,7 @@ def test_resume_after_sigkill_gives_the_same_dataset_bit_for_bit(tmp_path):
     assert _open(crashed).identical(_open(reference))
 
 
+@pytest.mark.slow
 def test_local_cluster_of_two_worker_processes_gives_the_same_dataset(tmp_path):
     local, dask = tmp_path / "local.zarr", tmp_path / "dask.zarr"
     run_sweep(parse_spec(GRID), local, progress=False)
@@ -186,6 +188,7 @@ def dask_cluster(tmp_path):
                 proc.wait(5)
 
 
+@pytest.mark.slow
 def test_real_dask_scheduler_and_workers_give_the_same_dataset(tmp_path, dask_cluster):
     address, _, _ = dask_cluster
     local, remote = tmp_path / "local.zarr", tmp_path / "remote.zarr"
@@ -196,6 +199,7 @@ def test_real_dask_scheduler_and_workers_give_the_same_dataset(tmp_path, dask_cl
     assert _open(remote).identical(_open(local))
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_sweep_is_retried_and_the_result_is_the_same(tmp_path, dask_cluster):
     address, client, procs = dask_cluster
     spec = {"base": {"preset": "case_e", "t_end": 300.0},
@@ -214,6 +218,7 @@ def test_a_worker_killed_mid_sweep_is_retried_and_the_result_is_the_same(tmp_pat
     assert _open(remote).identical(_open(local))
 
 
+@pytest.mark.slow
 def test_sweep_plot_draws_the_maps(tmp_path):
     out = tmp_path / "grid.zarr"
     run_sweep(parse_spec(GRID), out, progress=False)

@@ -70,6 +70,7 @@ def stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
+@pytest.mark.slow
 def test_cli_recording_decodes_with_two_readers_and_matches_the_run(tmp_path):
     path = tmp_path / "run.mcap"
     proc = cli("run", "--preset", "case_e", "--t-end", 20, "--dt-out", 0.05, "--mcap", path)
@@ -263,6 +264,7 @@ def entity_columns(rrd: Path) -> dict[str, set[str]]:
     return out
 
 
+@pytest.mark.slow
 def test_replay_rrd_passes_rerun_verify_and_has_the_entities(recording, tmp_path):
     rrd = tmp_path / "replay.rrd"
     proc = cli("replay", recording, "--rrd", rrd)
@@ -292,6 +294,7 @@ def test_rerun_imports_the_raw_mcap_with_plots_and_pose(recording, tmp_path):
     assert "InstancePoses3D:quaternions" in entities.get(NS + "pose", set())  # drawn as a pose
 
 
+@pytest.mark.slow
 def test_headless_screenshot_is_a_real_picture_that_changes_in_time(recording, tmp_path):
     from PIL import Image
 

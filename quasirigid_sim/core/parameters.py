@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 
 MODELS = ("dissipative", "euler")
+#: allowed |S|: the integrator works with S² and energies ∝ |S|², which must not under- or overflow
+S_NORM_RANGE = (1e-100, 1e100)
 
 
 class ParameterError(ValueError):
@@ -232,7 +234,13 @@ def validate(p: SimParameters) -> None:
     if mass <= 0:
         raise ParameterError("mass", p.mass, "a finite number > 0")
     setter(p, "mass", mass)
-    setter(p, "angular_momentum", vector3("angular_momentum", p.angular_momentum, nonzero=True))
+    s = vector3("angular_momentum", p.angular_momentum, nonzero=True)
+    # S² and the energies (∝ |S|²) must stay representable, or Ŝ and K_rot are 0/0
+    s_norm = math.sqrt(sum(float(v) ** 2 for v in s))
+    if not S_NORM_RANGE[0] <= s_norm <= S_NORM_RANGE[1]:
+        raise ParameterError("angular_momentum", p.angular_momentum,
+                             f"3 finite numbers with {S_NORM_RANGE[0]:g} ≤ |S| ≤ {S_NORM_RANGE[1]:g}")
+    setter(p, "angular_momentum", s)
     setter(p, "initial_rotvec", vector3("initial_rotvec", p.initial_rotvec))
     if p.initial_moments is not None:
         moments = vector3("initial_moments", p.initial_moments)

@@ -97,7 +97,7 @@ DECLARATIONS = (
                   0.0, None, optional=True),
     NodeParameter("mass", 1.0, "double", RESET, "body mass m (box sides, marker size)", 0.0, 1e9),
     NodeParameter("angular_momentum", [0.0, 0.0, 4.25], "double[3]", RESET,
-                  "angular momentum S, lab frame, not all zero"),
+                  "angular momentum S, lab frame, 1e-100 <= |S| <= 1e100"),
     NodeParameter("initial_rotvec", [PI_HALF, 0.0, 0.01], "double[3]", RESET,
                   "initial rotation vector Lambda(0), body to lab; the source's exact state is "
                   "[1.5707963267948966, 0.0, 0.0] (unstable: e2 exactly on S)"),
@@ -128,6 +128,8 @@ def check_type(decl: NodeParameter, param: Parameter) -> Any:
     if decl.kind == "string":
         if t != Parameter.Type.STRING:
             raise _type_error(decl, param.value)
+        if "\x00" in param.value:   # rcl's C strings would cut it there ("euler\0x" → "euler")
+            raise ParameterError(decl.name, param.value, decl.allowed() + " without NUL characters")
         return param.value
     if decl.kind == "double":
         if t != Parameter.Type.DOUBLE:
