@@ -16,6 +16,7 @@ from typing import Any
 
 from . import __version__
 from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
+from .core.outputs import check_output
 from .core.parameters import ParameterError, SimParameters
 from .progress import Progress
 from .sweep.spec import SpecError
@@ -131,6 +132,8 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--csv", metavar="PATH", help="write the samples: t,qw,qx,qy,qz,M1..3,Pi1..3,"
                      "I1..3,K_rot,K_dil,V_el,E_mech,E_dissipated")
     run.add_argument("--mcap", metavar="PATH", help="write the node's topics to an MCAP file (ROS 2 CDR)")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing --csv / --mcap file "
+                     "(default: refuse it)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     paper = sub.add_parser("paper", help="the source's five cases (Fig. 2): figure and table",
@@ -188,21 +191,26 @@ def _number(values: dict[str, Any], key: str, default: float) -> float:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``quasirigid-sim run``."""
-    from .core.run import sample_times, simulate
+    from .core.run import check_stored_run, simulate
 
     params, run = build_parameters(args)
     t_end = args.t_end if args.t_end is not None else _number(run, "t_end", DEFAULT_T_END)
     dt_out = args.dt_out if args.dt_out is not None else _number(run, "dt_out", DEFAULT_DT_OUT)
-    sample_times(t_end, dt_out)  # validate before starting
+    check_stored_run(t_end, dt_out)  # validate before starting
+    if args.csv and args.mcap and Path(args.csv).resolve() == Path(args.mcap).resolve():
+        raise ParameterError("mcap", args.mcap, "a path other than --csv")
+    for name in ("csv", "mcap"):
+        if getattr(args, name):
+            check_output(name, getattr(args, name), args.overwrite)
     bar = Progress(t_end, "time units", enabled=False if args.no_progress else None)
     result = simulate(params, t_end, dt_out, progress=bar.update)
     summary = result.summary()
     if args.csv:
-        result.trajectory.write_csv(args.csv)
+        result.trajectory.write_csv(args.csv, overwrite=args.overwrite)
     if args.mcap:
         from .telemetry.recording import write_trajectory
 
-        write_trajectory(args.mcap, result.trajectory, summary.events)
+        write_trajectory(args.mcap, result.trajectory, summary.events, overwrite=args.overwrite)
     print(summary.as_text())
     print(f"solver: {result.stats.nsteps} steps, {result.stats.nfev} evaluations")
     if args.csv:

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Create ./.venv with everything the package, its ROS 2 node and its tests need.
+# Create ./.venv with everything the package, its ROS 2 node, sweeps and tests need,
+# pinned and hash-checked by requirements/lock*.txt.
 # Idempotent: re-running only installs what is missing.
 # QUASIRIGID_NO_ROS_WHEELS=1 skips the ROS 2 wheels (use a system ROS 2 instead).
 set -euo pipefail
@@ -10,10 +11,13 @@ if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --upgrade pip 2>/dev/null || true
-reqs=(-r "$here/requirements/core.txt" -r "$here/requirements/sweep.txt" -r "$here/requirements/test.txt")
-if [ "${QUASIRIGID_NO_ROS_WHEELS:-0}" != 1 ]; then
-  reqs+=(-r "$here/requirements/ros-wheels.txt")
+# The hashed locks (scripts/lock.sh refreshes them from requirements/*.txt) make installs
+# reproducible; pip checks every hash.
+lock="$here/requirements/lock.txt"
+if [ "${QUASIRIGID_NO_ROS_WHEELS:-0}" = 1 ]; then
+  lock="$here/requirements/lock-no-ros.txt"
 fi
+reqs=(--require-hashes -r "$lock")
 # (this machine's pip config names local indexes that may be absent: drop that noise)
 quiet_pip() {
   "$venv/bin/python" -m pip "$@" 2>&1 | { grep -v "is ignored: it is neither" || true; }

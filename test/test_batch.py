@@ -77,7 +77,7 @@ def test_every_verdict_is_reachable_and_means_what_it_says():
     assert _verdict(SimParameters(initial_rotvec=[np.pi / 2, 0, 0]), 30.0) == Verdict.INTERMEDIATE
     # rigid, e₃ close to S: a stable spin about the minor axis
     assert _verdict(SimParameters(model="euler", initial_rotvec=[0.05, 0, 0]), 50.0) == Verdict.MINOR_AXIS
-    assert _verdict(SimParameters(angular_momentum=[0, 0, 1e200], initial_rotvec=TILT), 1.0) == Verdict.BLEW_UP
+    assert _verdict(SimParameters(angular_momentum=[0, 0, 1e100], initial_rotvec=TILT), 1.0) == Verdict.BLEW_UP
     assert _verdict(SimParameters(initial_rotvec=TILT), 300.0, max_steps=50) == Verdict.UNFINISHED
 
 

@@ -221,7 +221,7 @@ def test_step_limit_is_its_own_status_not_a_blow_up_and_no_nan_is_returned():
 
 
 def test_overflowing_state_is_a_typed_blow_up():
-    params = SimParameters(angular_momentum=[0, 0, 1e200], initial_rotvec=[np.pi / 2, 0, 0.01])
+    params = SimParameters(angular_momentum=[0, 0, 1e100], initial_rotvec=[np.pi / 2, 0, 0.01])
     with pytest.raises(BlowUpError, match="round-off|non-finite|steps"):
         Integrator(params).advance(1.0)
 

@@ -18,7 +18,7 @@ import yaml
 from .parameters import ParameterError, SimParameters
 
 #: parameters of the ROS node that are not part of the model
-NODE_KEYS = ("publish_rate", "real_time_factor", "record_mcap", "rerun", "frame_id", "use_sim_time")
+NODE_KEYS = ("publish_rate", "real_time_factor", "record_mcap", "rerun", "overwrite", "frame_id", "use_sim_time")
 #: keys a preset may carry for offline runs
 RUN_KEYS = ("t_end", "dt_out")
 

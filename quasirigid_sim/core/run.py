@@ -15,6 +15,8 @@ from .trajectory import Trajectory
 
 #: samples per chunk of a bulk run (between progress reports)
 CHUNK_SAMPLES = 2000
+#: most samples a stored run may hold (12 doubles each: ~1 GB); sweeps keep none and have no limit
+MAX_STORED_SAMPLES = 10_000_000
 
 
 @dataclasses.dataclass
@@ -41,6 +43,16 @@ def sample_count(t_end: float, dt_out: float) -> int:
     return int(np.floor(t_end / dt_out * (1 + 1e-12) + 1e-9)) + 1
 
 
+def check_stored_run(t_end: float, dt_out: float) -> int:
+    """Sample count of a stored run, or ParameterError if it would exceed MAX_STORED_SAMPLES."""
+    n = sample_count(t_end, dt_out)
+    if n > MAX_STORED_SAMPLES:
+        raise ParameterError("dt_out", dt_out, f"≥ t_end / {MAX_STORED_SAMPLES:.0e} = "
+                             f"{t_end / MAX_STORED_SAMPLES:.3g}: a stored run holds at most "
+                             f"{MAX_STORED_SAMPLES:,} samples (sweeps store none)")
+    return n
+
+
 def sample_times(t_end: float, dt_out: float) -> np.ndarray:
     """Multiples of dt_out from 0 to t_end inclusive (t_end included if a multiple)."""
     # k·dt_out can round past t_end (3 × 0.1 > 0.3): clip, or it is never reached
@@ -55,6 +67,7 @@ def simulate(params: SimParameters, t_end: float, dt_out: float,
     same as one solver call to t_end. A blow-up ends the run early and is
     returned in :attr:`RunResult.blow_up` with the samples reached so far.
     """
+    check_stored_run(t_end, dt_out)
     times = sample_times(t_end, dt_out)
     samples = np.empty((times.size, N_STATE))
     integ = Integrator(params)

@@ -176,10 +176,13 @@ class Trajectory:
             self.mechanical_energy, self.dissipated_energy,
         ])
 
-    def write_csv(self, path: str) -> None:
-        """Write :meth:`csv_table` with a header line."""
-        np.savetxt(path, self.csv_table(), delimiter=",", header=",".join(CSV_COLUMNS),
-                   comments="", fmt="%.17g")
+    def write_csv(self, path: str, overwrite: bool = False) -> None:
+        """Write :meth:`csv_table` with a header line (an existing file only if ``overwrite``)."""
+        from .outputs import open_output
+
+        with open_output("csv", path, overwrite) as fh:
+            np.savetxt(fh, self.csv_table(), delimiter=",", header=",".join(CSV_COLUMNS),
+                       comments="", fmt="%.17g")
 
     def last(self) -> Trajectory:
         """The final sample as a one-sample trajectory."""

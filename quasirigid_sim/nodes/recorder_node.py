@@ -10,7 +10,7 @@ when ``use_sim_time`` is true (the default here), so a recording of
 
     recorder_node --ros-args -p output:=run.mcap [-p topics:="['/quasirigid_sim/pose']"]
 
-Parameters: ``output`` (path), ``topics`` (names; unset = every topic under
+Parameters: ``output`` (path; an existing file is refused unless ``overwrite:=true``), ``topics`` (names; unset = every topic under
 ``/quasirigid_sim`` plus ``/clock``; topics that appear later are picked up
 as they are discovered).
 """
@@ -47,13 +47,15 @@ class RecorderNode(Node):
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
             description="topics to record; unset = every /quasirigid_sim/* topic and /clock",
             read_only=True))
+        self.declare_parameter("overwrite", False, ParameterDescriptor(
+            description="replace an existing output file (default false: refuse it, exit 2)", read_only=True))
         output = self.get_parameter("output").value
         try:
             requested = self.get_parameter("topics").value
         except ParameterUninitializedException:
             requested = None
         self._requested = list(requested) if requested else None
-        self._writer = McapWriter(output)
+        self._writer = McapWriter(output, overwrite=bool(self.get_parameter("overwrite").value), name="output")
         self._recorded: dict[str, Any] = {}
         # discovery runs on wall time: with use_sim_time the node clock waits for /clock
         self._discover_timer = self.create_timer(0.2, self._discover, clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -28,6 +28,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from ..core.analysis import Event, EventDetector, EventKind
 from ..core.integrator import BlowUpError, Integrator
+from ..core.outputs import check_output
 from ..core.parameters import ParameterError, SimParameters
 from ..ros import messages
 from ..ros.lifecycle import run_node
@@ -77,23 +78,29 @@ class SimNode(Node):
         self._thread.start()
 
     def _open_sinks(self) -> None:
+        # every output is checked before any is opened: a refused start leaves existing files alone
+        from ..telemetry.rerun_log import parse_rerun_spec
+
+        kind, target = parse_rerun_spec(str(self._values["rerun"]))
+        overwrite = bool(self._values["overwrite"])
         path = str(self._values["record_mcap"])
+        if path:
+            check_output("record_mcap", path, overwrite)
+        if kind == "save":
+            check_output("rerun", target, overwrite)
         if path:
             from ..telemetry.recording import TopicRecorder
 
             resolved = {name: pub.topic_name for name, pub in self._topic_publishers.items()}
-            self.sinks.append(TopicRecorder(path, resolved))
+            self.sinks.append(TopicRecorder(path, resolved, overwrite=overwrite, name="record_mcap"))
             self.get_logger().info(f"recording every published message to {path}")
-        spec = str(self._values["rerun"])
-        if spec and spec != "off":
+        if kind != "off":
             from ..telemetry.rerun_log import RerunSink
 
             s = self.params.angular_momentum
-            try:
-                self.sinks.append(RerunSink(spec, self.params.mass, s / float(np.linalg.norm(s))))
-            except ValueError as err:
-                raise ParameterError("rerun", spec, "off | save:PATH.rrd | connect:ADDRESS") from err
-            self.get_logger().info(f"rerun: {spec}")
+            self.sinks.append(RerunSink(str(self._values["rerun"]), self.params.mass,
+                                        s / float(np.linalg.norm(s))))
+            self.get_logger().info(f"rerun: {self._values['rerun']}")
 
     # --- parameters ------------------------------------------------------
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:

@@ -34,7 +34,7 @@ class NodeParameter:
 
     name: str
     default: Any                    # None: declared but not set
-    kind: str                       # "double", "double[3]", "string"
+    kind: str                       # "double", "double[3]", "string", "bool"
     applies: str                    # RUNTIME, RESET or READ_ONLY
     description: str
     low: float | None = None
@@ -50,11 +50,13 @@ class NodeParameter:
         text = f"{self.description} [{self.kind}; takes effect: {self.applies}]"
         d = ParameterDescriptor(name=self.name, description=text,
                                 read_only=self.applies == READ_ONLY,
-                                dynamic_typing=self.kind != "string")
+                                dynamic_typing=self.kind not in ("string", "bool"))
         if self.kind == "double" and self.low is not None and self.high is not None:
             d.floating_point_range = [FloatingPointRange(from_value=self.low, to_value=self.high, step=0.0)]
         if self.kind == "string":
             d.type = ParameterType.PARAMETER_STRING
+        if self.kind == "bool":
+            d.type = ParameterType.PARAMETER_BOOL
         if self.low is not None:
             d.additional_constraints = f"allowed: {self.allowed()}"
         return d
@@ -63,6 +65,8 @@ class NodeParameter:
         """The allowed values as text."""
         if self.kind == "string":
             return "a string"
+        if self.kind == "bool":
+            return "true or false"
         lo = "" if self.low is None else f"{self.low:g}"
         hi = "" if self.high is None else f"{self.high:g}"
         rng = f" in [{lo}, {hi}]" if lo or hi else ""
@@ -110,6 +114,8 @@ DECLARATIONS = (
     NodeParameter("frame_id", "world", "string", READ_ONLY, "lab frame of pose, markers, angular velocity"),
     NodeParameter("record_mcap", "", "string", READ_ONLY,
                   "if not empty: write every published message to this MCAP file"),
+    NodeParameter("overwrite", False, "bool", READ_ONLY,
+                  "replace existing record_mcap / rerun save: files (default false: refuse them, exit 2)"),
     NodeParameter("rerun", "off", "string", READ_ONLY,
                   "rerun logging: off | save:PATH.rrd | connect:ADDRESS (default 127.0.0.1)"),
 )
@@ -131,6 +137,10 @@ def check_type(decl: NodeParameter, param: Parameter) -> Any:
         if "\x00" in param.value:   # rcl's C strings would cut it there ("euler\0x" → "euler")
             raise ParameterError(decl.name, param.value, decl.allowed() + " without NUL characters")
         return param.value
+    if decl.kind == "bool":
+        if t != Parameter.Type.BOOL:
+            raise _type_error(decl, param.value)
+        return bool(param.value)
     if decl.kind == "double":
         if t != Parameter.Type.DOUBLE:
             raise _type_error(decl, param.value)

@@ -21,6 +21,7 @@ from mcap.writer import CompressionType, Writer
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 
+from ..core.outputs import open_output
 from .schemas import schema_text
 
 #: rosbag2's "infinite" duration in offered_qos_profiles
@@ -58,10 +59,10 @@ def qos_yaml(profiles: list[QoSProfile]) -> str:
 class McapWriter:
     """Writes ROS 2 messages to one MCAP file; thread-safe."""
 
-    def __init__(self, path: str | Path, flush_interval: float = 0.5, chunk_size: int = 1024 * 1024) -> None:
+    def __init__(self, path: str | Path, flush_interval: float = 0.5, chunk_size: int = 1024 * 1024,
+                 overwrite: bool = False, name: str = "mcap") -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(self.path, "wb")
+        self._stream = open_output(name, self.path, overwrite)   # ParameterError names ``name``
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=LIBRARY)
         self._schemas: dict[str, int] = {}

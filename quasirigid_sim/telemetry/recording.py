@@ -22,9 +22,10 @@ def default_resolution(namespace: str = DEFAULT_NAMESPACE) -> dict[str, str]:
 class TopicRecorder:
     """A node sink: every published message of the topic table into MCAP."""
 
-    def __init__(self, path: str | Path, resolved: dict[str, str] | None = None) -> None:
+    def __init__(self, path: str | Path, resolved: dict[str, str] | None = None, overwrite: bool = False,
+                 name: str = "mcap") -> None:
         self.resolved = resolved or default_resolution()
-        self.writer = McapWriter(path)
+        self.writer = McapWriter(path, overwrite=overwrite, name=name)
         for topic in messages.TOPICS:
             self.writer.add_channel(self.resolved[topic.name], topic.type_name, [topic.qos])
 
@@ -38,13 +39,13 @@ class TopicRecorder:
 
 
 def write_trajectory(path: str | Path, traj: Trajectory, events: list[Event],
-                     namespace: str = DEFAULT_NAMESPACE) -> int:
+                     namespace: str = DEFAULT_NAMESPACE, overwrite: bool = False) -> int:
     """Write an offline run as the node would have published it; returns the message count.
 
     Markers go out at most every 1/MARKER_RATE of simulation time, events at
     the first sample at or after their time.
     """
-    recorder = TopicRecorder(path, default_resolution(namespace))
+    recorder = TopicRecorder(path, default_resolution(namespace), overwrite=overwrite)
     builder = messages.MessageBuilder()
     pending = sorted(events, key=lambda e: e.t)
     step = float(traj.t[1] - traj.t[0]) if len(traj) > 1 else 1.0

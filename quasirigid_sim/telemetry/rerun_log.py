@@ -334,17 +334,29 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
     return target
 
 
+RERUN_SPECS = "off | save:PATH.rrd | connect:ADDRESS"
+
+
+def parse_rerun_spec(spec: str) -> tuple[str, str]:
+    """(``off``|``save``|``connect``, path or address) of the ``rerun`` parameter; ParameterError if bad."""
+    from ..core.parameters import ParameterError
+
+    kind, _, arg = spec.partition(":")
+    if spec in ("", "off"):
+        return "off", ""
+    if kind == "save" and arg:
+        return "save", arg
+    if kind == "connect":
+        return "connect", arg or DEFAULT_GRPC
+    raise ParameterError("rerun", spec, RERUN_SPECS)
+
+
 class RerunSink:
     """Live rerun logging from sim_node: buffers ticks, sends them as columns."""
 
     def __init__(self, spec: str, mass: float, s_hat: np.ndarray, flush_every: int = 10) -> None:
-        kind, _, arg = spec.partition(":")
-        if kind == "save" and arg:
-            self.rec = new_recording(rrd=Path(arg))
-        elif kind == "connect":
-            self.rec = new_recording(connect=arg or DEFAULT_GRPC)
-        else:
-            raise ValueError(f"parameter 'rerun' = {spec!r} is invalid: allowed off | save:PATH | connect:ADDRESS")
+        kind, arg = parse_rerun_spec(spec)
+        self.rec = new_recording(rrd=Path(arg)) if kind == "save" else new_recording(connect=arg)
         self.mass = mass
         self.s_hat = s_hat
         self.flush_every = flush_every
