@@ -1,4 +1,4 @@
-"""Command line: ``quasirigid-sim run | paper | replay | screenshot | sweep | sweep-plot``.
+"""Command line: ``quasirigid-sim run | paper | replay | recover | screenshot | sweep | sweep-plot``.
 
 Offline use of the core (and of the telemetry writers); no ROS needed.
 Bad input prints one line naming the parameter and its allowed range and
@@ -151,6 +151,15 @@ def make_parser() -> argparse.ArgumentParser:
     replay.add_argument("--spawn", action="store_true",
                         help="also show it in a local rerun viewer bound to 127.0.0.1")
     replay.add_argument("--until", type=float, metavar="T", help="only simulation times ≤ T")
+    replay.add_argument("--overwrite", action="store_true", help="replace an existing .rrd")
+    recover = sub.add_parser("recover", help="rewrite a recording cut short by a crash as a complete MCAP file",
+                             description="Read every complete record of FILE.mcap (a writer killed "
+                             "mid-recording leaves no summary or index) and write them to OUT.mcap with "
+                             "summary, statistics and chunk indexes, as 'mcap recover' / 'ros2 bag "
+                             "reindex' do. Schemas, channels, metadata and messages are kept as they were.")
+    recover.add_argument("mcap", metavar="FILE.mcap")
+    recover.add_argument("out", metavar="OUT.mcap")
+    recover.add_argument("--overwrite", action="store_true", help="replace an existing OUT.mcap")
 
     sweep = sub.add_parser("sweep", help="a sweep over parameter space into a Zarr store", description=(
         "Run every point of SPEC.yaml (a grid or a random design around a base preset) with the "
@@ -231,15 +240,37 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """``quasirigid-sim replay``."""
+    import os
+
     from .telemetry.rerun_log import replay
 
     if not Path(args.mcap).is_file():
         raise ParameterError("mcap", args.mcap, "an existing MCAP file")
+    if args.until is not None and not (math.isfinite(args.until) and args.until >= 0):
+        raise ParameterError("until", args.until, "a finite time ≥ 0")
+    if args.spawn and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ParameterError("spawn", True, "a machine with a display (DISPLAY or WAYLAND_DISPLAY set); "
+                             "write a .rrd with --rrd and open it where there is one")
     start = time.monotonic()
-    out = replay(Path(args.mcap), rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
-                 until=args.until)
+    out, scan = replay(Path(args.mcap), rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
+                       until=args.until, overwrite=args.overwrite)
+    print(f"read {args.mcap}: {scan.salvage_text()}")
     if out is not None:
         print(f"wrote {out} in {time.monotonic() - start:.2f} s")
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    """``quasirigid-sim recover``."""
+    from .telemetry.mcap_read import recover
+
+    if not Path(args.mcap).is_file():
+        raise ParameterError("mcap", args.mcap, "an existing MCAP file")
+    if Path(args.out).resolve() == Path(args.mcap).resolve():
+        raise ParameterError("out", args.out, "a path other than the input")
+    scan = recover(Path(args.mcap), Path(args.out), overwrite=args.overwrite)
+    print(f"read {args.mcap}: {scan.salvage_text()}")
+    print(f"wrote {args.out}: {scan.messages} messages on {len(scan.channels)} channels, with summary and index")
     return 0
 
 
@@ -291,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         commands = {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay, "screenshot": cmd_screenshot,
-                    "sweep": cmd_sweep, "sweep-plot": cmd_sweep_plot}
+                    "sweep": cmd_sweep, "sweep-plot": cmd_sweep_plot, "recover": cmd_recover}
         return commands[args.command](args)
     except (UsageError, ParameterError, ConfigError, SpecError) as err:
         print(f"quasirigid-sim: error: {err}", file=sys.stderr)

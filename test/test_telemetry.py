@@ -202,7 +202,7 @@ def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_pa
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
 
-    from quasirigid_sim.telemetry.rerun_log import message_class
+    from quasirigid_sim.telemetry.mcap_read import message_class
 
     def raw(path):
         # decoded with rclpy, compared by value: CDR padding bytes are not content
@@ -346,3 +346,58 @@ def test_bad_rerun_spec_is_rejected_at_start(start_node, ros_domain):
     node.proc.wait(30)
     assert node.proc.returncode == 2, node.log()
     assert "rerun" in node.log() and "save:PATH" in node.log()
+
+
+def _recover_and_read_back(killed: Path, tmp_path: Path, last_seen: float, max_loss: float) -> None:
+    """replay reads the cut-off file itself; recover makes a complete file two indexed readers read whole."""
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    out = cli("replay", killed, "--rrd", tmp_path / "killed.rrd")
+    assert out.returncode == 0 and "salvaged" in out.stdout and "Traceback" not in out.stderr, out.stderr
+    recovered = tmp_path / "recovered.mcap"
+    out = cli("recover", killed, recovered)
+    assert out.returncode == 0, out.stderr
+    salvaged = int(out.stdout.split("salvaged ")[1].split()[0])
+    with open(recovered, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary.statistics.message_count == salvaged > 100 and summary.chunk_indexes
+    last_log = summary.statistics.message_end_time * 1e-9
+    assert last_log >= last_seen - max_loss, (last_log, last_seen)
+    with AnyReader([recovered]) as reader:
+        assert sum(1 for _ in reader.messages()) == salvaged
+        pose = [c for c in reader.connections if c.topic == NS + "pose"]
+        assert pose and reader.deserialize(next(reader.messages(connections=pose))[2], pose[0].msgtype)
+    assert cli("replay", recovered, "--rrd", tmp_path / "recovered.rrd").returncode == 0
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("executable", ["sim_node", "recorder_node"])
+def test_sigkill_mid_recording_then_replay_and_recover_lose_at_most_half_a_second(
+        probe, start_node, tmp_path, executable):
+    from ros_support import spin_until
+    from rosgraph_msgs.msg import Clock
+
+    killed = tmp_path / "killed.mcap"
+    if executable == "sim_node":
+        writer = start_node(node_params(killed, real_time_factor=1.0))
+        node = writer
+    else:
+        node = start_node({"real_time_factor": 1.0})
+        writer = start_node({"output": str(killed)}, executable="recorder_node")
+    got = []
+    probe.create_subscription(Clock, "/clock", got.append, 10)
+    assert spin_until(probe, lambda: len(got) > 50, 30.0, probe.executor_for_test)
+    if executable == "recorder_node":
+        assert spin_until(probe, lambda: writer.log().count("recording /") >= len(TYPES), 20.0,
+                          probe.executor_for_test), writer.log()
+    start = len(got)
+    assert spin_until(probe, lambda: len(got) > start + 250, 30.0, probe.executor_for_test)
+    last_seen = got[-1].clock.sec + 1e-9 * got[-1].clock.nanosec
+    writer.proc.send_signal(signal.SIGKILL)
+    writer.proc.wait(10)
+    if node is not writer:
+        node.stop()
+    subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
+    # chunks are closed every 0.5 s of wall time; at real_time_factor 1 that is 0.5 s of simulation time
+    _recover_and_read_back(killed, tmp_path, last_seen, max_loss=0.5 + 0.1)

@@ -34,6 +34,7 @@ class EventKind(str, enum.Enum):
     RELAXED = "relaxed"
     BLOW_UP = "blow_up"
     STEP_LIMIT = "step_limit"
+    FALLING_BEHIND = "falling_behind"
     RESET = "reset"
 
 

@@ -28,8 +28,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..ros.lifecycle import run_node
+from ..telemetry.mcap_read import message_class
 from ..telemetry.mcap_writer import McapWriter, qos_yaml
-from ..telemetry.rerun_log import message_class
 
 DEFAULT_PREFIX = "/quasirigid_sim/"
 

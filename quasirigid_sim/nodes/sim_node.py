@@ -40,6 +40,38 @@ NODE_NAME = "quasirigid_sim"
 RUNTIME_MODEL_KEYS = ("d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes")
 
 
+class LagMonitor:
+    """Tells when the simulation falls behind the asked real-time factor (over WINDOW wall seconds)."""
+
+    WINDOW = 2.0      # wall seconds per verdict
+    TOLERANCE = 0.9   # reached / asked below this is falling behind
+    REPEAT = 10.0     # at most one event per this many wall seconds
+
+    def __init__(self) -> None:
+        self._start: tuple[float, float] | None = None
+        self._last_event = -float("inf")
+
+    def restart(self, t: float | None) -> None:
+        """Start a new window at simulation time ``t`` (None: at the next check)."""
+        self._start = None if t is None else (time.perf_counter(), t)
+
+    def check(self, t: float, real_time_factor: float) -> float | None:
+        """The reached real-time factor if it fell behind over the last window, else None."""
+        now = time.perf_counter()
+        if self._start is None or real_time_factor <= 0 or t < self._start[1]:
+            self._start = (now, t)
+            return None
+        wall0, t0 = self._start
+        if now - wall0 < self.WINDOW:
+            return None
+        self._start = (now, t)
+        reached = (t - t0) / (now - wall0)
+        if reached >= self.TOLERANCE * real_time_factor or now - self._last_event < self.REPEAT:
+            return None
+        self._last_event = now
+        return reached
+
+
 class SimNode(Node):
     """The simulation node; see the module docstring and the README tables."""
 
@@ -62,6 +94,7 @@ class SimNode(Node):
         self._detector = EventDetector()
         self._paused = False
         self._failed: BlowUpError | None = None
+        self._lag = LagMonitor()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -92,7 +125,8 @@ class SimNode(Node):
             from ..telemetry.recording import TopicRecorder
 
             resolved = {name: pub.topic_name for name, pub in self._topic_publishers.items()}
-            self.sinks.append(TopicRecorder(path, resolved, overwrite=overwrite, name="record_mcap"))
+            self.sinks.append(TopicRecorder(path, resolved, overwrite=overwrite, name="record_mcap",
+                                            params=self.params))
             self.get_logger().info(f"recording every published message to {path}")
         if kind != "off":
             from ..telemetry.rerun_log import RerunSink
@@ -110,11 +144,23 @@ class SimNode(Node):
                 decl = DECLARATION_BY_NAME.get(p.name)
                 if decl is None:
                     raise ParameterError(p.name, p.value, "a declared parameter of " + NODE_NAME)
+                if p.type_ == Parameter.Type.NOT_SET:   # delete_parameters: the node needs every one
+                    raise ParameterError(p.name, None, "not deletable" + (
+                        "; set [] to go back to the isotropic / default form" if decl.optional else ""))
                 candidate[p.name] = check_type(decl, p)
             validate_values(candidate)
         except ParameterError as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
+
+    def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
+        """rclpy's, with a reason that names an undeclared parameter (rclpy's leaves it out)."""
+        for p in parameter_list:
+            if not self.has_parameter(p.name):
+                known = ", ".join(d.name for d in DECLARATIONS)
+                return SetParametersResult(successful=False, reason=str(ParameterError(
+                    p.name, p.value, f"a declared parameter of {NODE_NAME}: {known}")))
+        return super().set_parameters_atomically(parameter_list)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         with self._lock:
@@ -166,10 +212,12 @@ class SimNode(Node):
         while not self._stop.is_set() and self.context.ok():
             try:
                 self._tick()
-            except Exception:
-                if self.context.ok():
-                    raise
-                return  # shut down in the middle of a publish (rclpy raises its RCLError)
+            except Exception as err:
+                if not self.context.ok():
+                    return  # shut down in the middle of a publish (rclpy raises its RCLError)
+                with self._lock:   # never a silent death of the loop: the typed blow-up path
+                    self._blow_up(f"internal error in the stepping loop: {type(err).__name__}: {err}",
+                                  self._integrator.t)
             if self._real_time_factor == 0 and not self._paused and self._failed is None:
                 deadline = time.perf_counter()
                 time.sleep(0)  # as fast as possible, but let the executor thread in
@@ -184,9 +232,16 @@ class SimNode(Node):
     def _tick(self) -> None:
         with self._lock:
             if self._paused or self._failed is not None:
+                self._lag.restart(None)
                 return
             dt = self._real_time_factor / self._rate if self._real_time_factor > 0 else 1.0 / self._rate
             self._step(dt)
+            reached = self._lag.check(self._integrator.t, self._real_time_factor)
+            if reached is not None:
+                reason = (f"asked real_time_factor {self._real_time_factor:g}, reached {reached:.3g} "
+                          f"over the last {LagMonitor.WINDOW:g} s")
+                self.get_logger().warning(f"falling behind: {reason}", throttle_duration_sec=10.0)
+                self._publish_event(Event(EventKind.FALLING_BEHIND, self._integrator.t, reason=reason))
 
     def _step(self, dt: float) -> None:
         try:

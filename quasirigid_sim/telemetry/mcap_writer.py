@@ -7,7 +7,9 @@ zstd chunks, log and publish time = simulation time in nanoseconds.
 Crash safety: the current chunk is closed and written out at least every
 ``flush_interval`` seconds of wall time (not only when it is full), so a
 SIGKILLed writer leaves a file an MCAP reader decodes up to the last flush;
-:meth:`McapWriter.close` (SIGINT/SIGTERM paths) writes the summary and index.
+:meth:`McapWriter.close` (SIGINT/SIGTERM paths) writes rosbag2's ``rosbag2`` metadata record
+(``serialized_metadata``: the bag's metadata YAML, so ``ros2 bag info`` shows the distro and
+the per-topic counts), then the summary and index.
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ from .schemas import schema_text
 #: rosbag2's "infinite" duration in offered_qos_profiles
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}
 LIBRARY = "quasirigid_sim"
+#: the rosbag2 metadata record (name "rosbag2", key "serialized_metadata") jazzy's `ros2 bag info` reads
+BAG_METADATA_VERSION = 9
+ROS_DISTRO = "jazzy"
 
 
 def _duration_yaml(d: Any) -> dict[str, int]:
@@ -56,6 +61,36 @@ def qos_yaml(profiles: list[QoSProfile]) -> str:
     return "\n".join(lines)
 
 
+def bag_metadata(file_name: str, topics: list[tuple[str, str, str, int]], start: int, end: int) -> str:
+    """rosbag2's BagMetadata YAML (version 9, as jazzy's mcap storage writes it).
+
+    ``topics``: (name, ``pkg/msg/Type``, offered QoS YAML, message count); times in ns.
+    """
+    import yaml
+
+    count = sum(t[3] for t in topics)
+    info = {
+        "version": BAG_METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": end - start},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": count,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": name, "type": type_name, "serialization_format": "cdr",
+                                "offered_qos_profiles": yaml.safe_load(qos) or [], "type_description_hash": ""},
+             "message_count": n}
+            for name, type_name, qos, n in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [file_name],
+        "files": [{"path": file_name, "starting_time": {"nanoseconds_since_epoch": start},
+                   "duration": {"nanoseconds": end - start}, "message_count": count}],
+        "custom_data": None,
+        "ros_distro": ROS_DISTRO,
+    }
+    return yaml.safe_dump(info, default_flow_style=False, sort_keys=False).strip()
+
+
 class McapWriter:
     """Writes ROS 2 messages to one MCAP file; thread-safe."""
 
@@ -68,6 +103,8 @@ class McapWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
+        self._topics: dict[str, tuple[str, str]] = {}     # topic → (type, offered QoS YAML)
+        self._times: list[int] = []                       # first and last log time
         self._flush_interval = flush_interval
         self._last_flush = time.monotonic()
         self._lock = threading.Lock()
@@ -83,9 +120,15 @@ class McapWriter:
                 self._schemas[type_name] = self._writer.register_schema(
                     name=type_name, encoding="ros2msg", data=schema_text(type_name).encode())
             metadata = {"offered_qos_profiles": qos if isinstance(qos, str) else qos_yaml(qos)}
+            self._topics[topic] = (type_name, metadata["offered_qos_profiles"])
             self._channels[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="cdr", schema_id=self._schemas[type_name], metadata=metadata)
             self._sequence[topic] = 0
+
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        """A metadata record (string → string), e.g. the run's parameters."""
+        with self._lock:
+            self._writer.add_metadata(name, values)
 
     def write_serialized(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Append one CDR-serialized message of a registered topic."""
@@ -98,6 +141,11 @@ class McapWriter:
                                      publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
                                      sequence=seq)
             self.message_count += 1
+            if not self._times:
+                self._times = [log_time_ns, log_time_ns]
+            else:
+                self._times[0] = min(self._times[0], log_time_ns)
+                self._times[1] = max(self._times[1], log_time_ns)
             now = time.monotonic()
             if now - self._last_flush >= self._flush_interval:
                 self._writer.flush()   # closes the chunk: readable even after SIGKILL
@@ -113,8 +161,14 @@ class McapWriter:
             if self.closed:
                 return
             self.closed = True
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": self._bag_metadata()})
             self._writer.finish()
             self._stream.close()
+
+    def _bag_metadata(self) -> str:
+        start, end = self._times or [0, 0]
+        topics = [(topic, type_name, qos, self._sequence[topic]) for topic, (type_name, qos) in self._topics.items()]
+        return bag_metadata(self.path.name, topics, start, end)
 
     def __enter__(self) -> McapWriter:
         return self

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 from ..core.analysis import Event
+from ..core.parameters import SimParameters
 from ..core.trajectory import Trajectory
 from ..ros import messages
+from .mcap_read import PARAMETERS_METADATA
 from .mcap_writer import McapWriter
 
 DEFAULT_NAMESPACE = "/quasirigid_sim"
@@ -23,9 +26,11 @@ class TopicRecorder:
     """A node sink: every published message of the topic table into MCAP."""
 
     def __init__(self, path: str | Path, resolved: dict[str, str] | None = None, overwrite: bool = False,
-                 name: str = "mcap") -> None:
+                 name: str = "mcap", params: SimParameters | None = None) -> None:
         self.resolved = resolved or default_resolution()
         self.writer = McapWriter(path, overwrite=overwrite, name=name)
+        if params is not None:   # replay reads mass and S from here
+            self.writer.add_metadata(PARAMETERS_METADATA, {"parameters": json.dumps(params.as_mapping())})
         for topic in messages.TOPICS:
             self.writer.add_channel(self.resolved[topic.name], topic.type_name, [topic.qos])
 
@@ -45,7 +50,7 @@ def write_trajectory(path: str | Path, traj: Trajectory, events: list[Event],
     Markers go out at most every 1/MARKER_RATE of simulation time, events at
     the first sample at or after their time.
     """
-    recorder = TopicRecorder(path, default_resolution(namespace), overwrite=overwrite)
+    recorder = TopicRecorder(path, default_resolution(namespace), overwrite=overwrite, params=traj.params)
     builder = messages.MessageBuilder()
     pending = sorted(events, key=lambda e: e.t)
     step = float(traj.t[1] - traj.t[0]) if len(traj) > 1 else 1.0

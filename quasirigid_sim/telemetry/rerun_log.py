@@ -27,11 +27,12 @@ import os
 import shutil
 import subprocess
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .mcap_read import McapScan, RunData, read_run
 
 APP_ID = "quasirigid_sim"
 TIMELINE = "sim_time"
@@ -76,27 +77,6 @@ def blueprint() -> Any:
         rrb.TimePanel(timeline=TIMELINE, play_state="following"),
         collapse_panels=True,
     )
-
-
-@dataclass
-class RunData:
-    """What a recording holds, as arrays over its ticks."""
-
-    t: np.ndarray
-    quaternion: np.ndarray          # (n, 4) w, x, y, z
-    moments: np.ndarray             # (n, 3)
-    inertia: np.ndarray             # (n, 3)
-    energies: np.ndarray            # (n, 5) K_rot, K_dil, V_el, E_mech, E_dissipated
-    s_hat: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
-    mass: float = 1.0
-    events: list[tuple[float, dict]] = field(default_factory=list)
-
-    @property
-    def principal_axes(self) -> np.ndarray:
-        """(n, 3 axes, 3 components): columns of Q."""
-        from ..core.equations import quaternion_to_matrix
-
-        return np.swapaxes(quaternion_to_matrix(self.quaternion), 1, 2)
 
 
 def _static(rec: Any, s_hat: np.ndarray) -> None:
@@ -155,8 +135,7 @@ def send_run(rec: Any, data: RunData, *, static: bool = True, trace_every: int =
     if static:
         _static(rec, data.s_hat)
     full = data
-    data = RunData(full.t[log_from:], full.quaternion[log_from:], full.moments[log_from:],
-                   full.inertia[log_from:], full.energies[log_from:], full.s_hat, full.mass, full.events)
+    data = full.select(slice(log_from, None))
     times = rr.TimeColumn(TIMELINE, duration=data.t)
     q = data.quaternion
     rr.send_columns("world/body", indexes=[times],
@@ -207,73 +186,6 @@ def _event_text(event: dict) -> str:
     return f"{kind} at t = {when:.2f}"
 
 
-def read_mcap(path: str | Path) -> RunData:
-    """The ticks of a recording of the node's topics (node, CLI or recorder_node)."""
-    from mcap.reader import make_reader
-    from rclpy.serialization import deserialize_message
-
-    from .cdr import read_float64_multiarray, read_pose_stamped
-
-    wanted = ("pose", "principal_moments", "inertia", "energy", "events", "markers")
-    series: dict[str, dict[int, Any]] = {k: {} for k in wanted}
-    events: list[tuple[float, dict]] = []
-    s_hat = np.array([0.0, 0.0, 1.0])
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        topics = None if summary is None else [
-            c.topic for c in summary.channels.values() if c.topic.rsplit("/", 1)[-1] in wanted]
-        # chunks are written in time order: skip the reader's k-way merge
-        for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
-            kind = channel.topic.rsplit("/", 1)[-1]
-            if kind not in series or schema is None:
-                continue
-            if kind == "pose":
-                _, (_, _, _, qx, qy, qz, qw) = read_pose_stamped(message.data)
-                series["pose"][message.log_time] = (qw, qx, qy, qz)
-            elif kind in ("principal_moments", "inertia", "energy"):
-                series[kind][message.log_time] = read_float64_multiarray(message.data)
-            elif kind == "events":
-                msg = deserialize_message(message.data, message_class(schema.name))
-                events.append((message.log_time * 1e-9, json.loads(msg.data)))
-            elif kind == "markers" and not series["markers"]:
-                msg = deserialize_message(message.data, message_class(schema.name))
-                if msg.markers:
-                    box = msg.markers[0]
-                    series["markers"][message.log_time] = (box.scale.x, box.scale.y, box.scale.z)
-                    if len(msg.markers) > 4:
-                        end = msg.markers[4].points[1]
-                        v = np.array([end.x, end.y, end.z])
-                        s_hat = v / np.linalg.norm(v)
-    stamps = sorted(set(series["pose"]) & set(series["principal_moments"]) & set(series["inertia"])
-                    & set(series["energy"]))
-    if not stamps:
-        raise ValueError(f"{path}: no ticks with pose, principal_moments, inertia and energy")
-    moments = np.array([series["principal_moments"][s] for s in stamps])
-    mass_value = 1.0
-    if series["markers"]:
-        stamp, sides = next(iter(series["markers"].items()))
-        if stamp in series["principal_moments"]:
-            m = np.array(series["principal_moments"][stamp])
-            mass_value = float(np.mean(12.0 * m / np.array(sides) ** 2))
-    return RunData(
-        t=np.array(stamps) * 1e-9,
-        quaternion=np.array([series["pose"][s] for s in stamps]),
-        moments=moments,
-        inertia=np.array([series["inertia"][s] for s in stamps]),
-        energies=np.array([series["energy"][s] for s in stamps]),
-        s_hat=s_hat, mass=mass_value, events=sorted(events, key=lambda e: e[0]),
-    )
-
-
-def message_class(type_name: str) -> type:
-    """The Python class of ``pkg/msg/Type``."""
-    import importlib
-
-    pkg, _, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
-
-
 def viewer_binary() -> str:
     """The real rerun viewer binary (not the venv wrapper, which spawns a child)."""
     try:
@@ -312,14 +224,20 @@ def new_recording(rrd: Path | None = None, connect: str | None = None) -> Any:
     return rec
 
 
-def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: float | None = None) -> Path | None:
-    """MCAP → rerun: write ``rrd`` (default next to the MCAP) and/or show it in a local viewer."""
-    data = read_mcap(mcap)
-    if until is not None:
-        keep = data.t <= until
-        data = RunData(data.t[keep], data.quaternion[keep], data.moments[keep], data.inertia[keep],
-                       data.energies[keep], data.s_hat, data.mass, [e for e in data.events if e[0] <= until])
+def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: float | None = None,
+           overwrite: bool = False) -> tuple[Path | None, McapScan]:
+    """MCAP → rerun: write ``rrd`` (default next to the MCAP) and/or show it in a local viewer.
+
+    Reads a file cut short by a crash up to its last complete record; the scan says how much.
+    """
+    from ..core.outputs import check_output
+
     target = None if spawn and rrd is None else (rrd or mcap.with_suffix(".rrd"))
+    if target is not None:
+        check_output("rrd", target, overwrite)
+    data, scan = read_run(mcap)
+    if until is not None:
+        data = data.select(data.t <= until, [e for e in data.events if e[0] <= until])
     if spawn:
         spawn_viewer()
     recs = []
@@ -331,7 +249,7 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
     for rec in recs:
         send_run(rec, data, trace_every=max(1, round(0.1 / dt)))
         rec.flush()
-    return target
+    return target, scan
 
 
 RERUN_SPECS = "off | save:PATH.rrd | connect:ADDRESS"

@@ -1,8 +1,11 @@
-"""ros2msg schema text of a message type, built as rosbag2 builds it.
+"""ros2msg schema text of a message type, built as rosbag2 (jazzy) builds it.
 
-The root ``.msg`` text, then for every dependency not yet included (depth
-first, in order of appearance): a newline, 80 ``=``, ``MSG: pkg/Type`` and
-that type's text. The ``.msg`` files are the installed ones, found under
+rosbag2's ``LocalMessageDefinitionSource::get_full_text``: the root ``.msg``
+text, then depth first, each definition's dependencies taken as a sorted set
+(field types matched by its regex; a name without ``/`` is in the same
+package), each type once over the whole schema: a newline, 80 ``=``,
+``MSG: pkg/Type``, a newline and that type's text followed by its own
+dependencies. The ``.msg`` files are the installed ones, found under
 ``<prefix>/share/<pkg>/msg/`` of each prefix in AMENT_PREFIX_PATH and of this
 Python.
 """
@@ -16,10 +19,10 @@ import sys
 from pathlib import Path
 
 SEPARATOR = "=" * 80
-PRIMITIVES = {
-    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
-    "uint32", "int64", "uint64", "string", "wstring", "time", "duration",
-}
+#: rosbag2's field-type pattern ("foo_msgs/Bar" in "foo_msgs/Bar[] bar") and its primitive names
+FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+PRIMITIVES = frozenset({"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
+                        "int32", "uint32", "int64", "uint64", "string"})
 
 
 def _prefixes() -> list[Path]:
@@ -49,37 +52,28 @@ def _split(type_name: str) -> tuple[str, str]:
 
 
 def dependencies(pkg: str, text: str) -> list[str]:
-    """Message types (``pkg/Type``) used by the fields of a .msg text, in order."""
-    out: list[str] = []
-    for line in text.splitlines():
-        tokens = line.split("#", 1)[0].split()
-        if len(tokens) < 2 or "=" in tokens[1] or "=" in tokens[0]:
-            continue  # blank, comment or constant
-        base = re.sub(r"(<=\d+)?(\[[^\]]*\])?$", "", tokens[0])
-        if base in PRIMITIVES:
-            continue
-        full = "std_msgs/Header" if base == "Header" else (base if "/" in base else f"{pkg}/{base}")
-        if full not in out:
-            out.append(full)
-    return out
+    """Message types (``pkg/Type``) used by the fields of a .msg text, sorted (rosbag2's set)."""
+    found = set()
+    for match in FIELD_TYPE.finditer(text):
+        name = match.group(1)
+        if name not in PRIMITIVES:
+            found.add(name if "/" in name else f"{pkg}/{name}")
+    return sorted(found)
 
 
 @functools.cache
 def schema_text(type_name: str) -> str:
-    """The concatenated ros2msg schema of ``pkg/msg/Type`` (rosbag2's rule)."""
+    """The concatenated ros2msg schema of ``pkg/msg/Type`` (rosbag2's rule, see the module docstring)."""
     pkg, name = _split(type_name)
-    root = msg_text(f"{pkg}/{name}")
-    parts = [root]
-    seen = {f"{pkg}/{name}"}
+    seen: set[str] = set()
 
-    def visit(dep_pkg: str, text: str) -> None:
-        for dep in dependencies(dep_pkg, text):
-            if dep in seen:
-                continue
-            seen.add(dep)
-            dep_text = msg_text(dep)
-            parts.append(f"\n{SEPARATOR}\nMSG: {dep}\n{dep_text}")
-            visit(dep.split("/")[0], dep_text)
+    def full_text(type_: str) -> str:
+        text = msg_text(type_)
+        out = text
+        for dep in dependencies(type_.split("/")[0], text):
+            if dep not in seen:
+                seen.add(dep)
+                out += f"\n{SEPARATOR}\nMSG: {dep}\n" + full_text(dep)
+        return out
 
-    visit(pkg, root)
-    return "".join(parts)
+    return full_text(f"{pkg}/{name}")

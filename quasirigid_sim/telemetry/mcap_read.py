@@ -1,0 +1,266 @@
+"""Reading recordings back: complete files, files cut short by a crash, and recovery.
+
+:class:`McapScan` reads an MCAP file record by record, front to back, so a
+file without its summary (a SIGKILLed writer) is read up to its last complete
+record; it says how much it salvaged. :func:`read_run` turns a recording of
+the node's topics into :class:`RunData`, keeping the runs between ``~/reset``
+calls apart; :func:`recover` writes what a scan salvaged into a complete file
+(summary, statistics, chunk indexes, and rosbag2's metadata record if it is
+missing), as ``mcap recover`` / ``ros2 bag reindex`` would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.parameters import ParameterError
+
+#: metadata record of the run's parameters, written by the node's and the CLI's recordings
+PARAMETERS_METADATA = "quasirigid_sim"
+NOT_MCAP = "an MCAP file (ROS 2 profile, CDR messages)"
+
+
+@dataclasses.dataclass
+class RunData:
+    """What a recording holds, as arrays over its ticks (all runs, one after the other).
+
+    ``run_starts`` are the indexes of the ticks that begin a run (0, then one
+    per ``~/reset``); ``offsets`` the timeline offset each run is drawn at.
+    """
+
+    t: np.ndarray
+    quaternion: np.ndarray          # (n, 4) w, x, y, z
+    moments: np.ndarray             # (n, 3)
+    inertia: np.ndarray             # (n, 3)
+    energies: np.ndarray            # (n, 5) K_rot, K_dil, V_el, E_mech, E_dissipated
+    s_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    mass: float = 1.0
+    events: list[tuple[float, dict]] = dataclasses.field(default_factory=list)
+
+    def __len__(self) -> int:
+        return self.t.size
+
+    def select(self, rows: Any, events: list[tuple[float, dict]] | None = None) -> RunData:
+        """The ticks ``rows`` (a slice or mask), with ``events`` (default: all)."""
+        return dataclasses.replace(self, t=self.t[rows], quaternion=self.quaternion[rows],
+                                   moments=self.moments[rows], inertia=self.inertia[rows],
+                                   energies=self.energies[rows],
+                                   events=self.events if events is None else events)
+
+    @property
+    def principal_axes(self) -> np.ndarray:
+        """(n, 3 axes, 3 components): columns of Q."""
+        from ..core.equations import quaternion_to_matrix
+
+        return np.swapaxes(quaternion_to_matrix(self.quaternion), 1, 2)
+
+
+class McapScan:
+    """Every complete record of an MCAP file, front to back; tolerant of a cut-off tail."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.header: Any = None
+        self.schemas: dict[int, Any] = {}
+        self.channels: dict[int, Any] = {}
+        self.metadata: list[Any] = []
+        self.messages = 0
+        self.last_log_time: int | None = None
+        self.complete = False       # the footer was reached
+        self.stopped = ""           # why reading stopped early
+
+    def iter_messages(self) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema or None, channel, message) of every complete message, in file order."""
+        from mcap import records
+        from mcap.stream_reader import StreamReader
+
+        try:
+            fh = open(self.path, "rb")
+        except OSError as err:
+            raise ParameterError("mcap", str(self.path), f"a readable file ({err.strerror})") from None
+        with fh:
+            stream = iter(StreamReader(fh, skip_magic=False).records)
+            while True:
+                try:
+                    record = next(stream)
+                except StopIteration:
+                    break
+                except Exception as err:   # a cut-off or corrupt tail: keep what came before
+                    if self.header is None:
+                        raise ParameterError("mcap", str(self.path), NOT_MCAP) from None
+                    self.stopped = f"{type(err).__name__}: {err}".rstrip(": ")
+                    break
+                if isinstance(record, records.Header):
+                    self.header = record
+                elif isinstance(record, records.Schema):
+                    self.schemas[record.id] = record
+                elif isinstance(record, records.Channel):
+                    self.channels[record.id] = record
+                elif isinstance(record, records.Message):
+                    channel = self.channels.get(record.channel_id)
+                    if channel is None:
+                        continue
+                    self.messages += 1
+                    self.last_log_time = max(self.last_log_time or 0, record.log_time)
+                    yield self.schemas.get(channel.schema_id), channel, record
+                elif isinstance(record, records.Metadata):
+                    self.metadata.append(record)
+                elif isinstance(record, records.Footer):
+                    self.complete = True
+        if self.header is None:
+            raise ParameterError("mcap", str(self.path), NOT_MCAP)
+
+    def salvage_text(self) -> str:
+        """One line: complete, or how much of a cut-off file was read."""
+        if self.complete:
+            return f"{self.messages} messages (complete file)"
+        last = "-" if self.last_log_time is None else f"{self.last_log_time * 1e-9:.3f}"
+        return (f"salvaged {self.messages} messages up to log time {last} s from a file without its "
+                f"summary (cut off: {self.stopped or 'no footer'})")
+
+
+def message_class(type_name: str) -> type:
+    """The Python class of ``pkg/msg/Type``."""
+    import importlib
+
+    pkg, _, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def _parameters(scan: McapScan) -> dict[str, Any] | None:
+    for record in scan.metadata:
+        if record.name == PARAMETERS_METADATA and "parameters" in record.metadata:
+            return json.loads(record.metadata["parameters"])
+    return None
+
+
+def read_run(path: str | Path) -> tuple[RunData, McapScan]:
+    """The ticks of a recording of the node's topics (node, CLI or recorder_node) and its scan.
+
+    Ticks are matched across topics by log time within a run; a run ends
+    where the pose stamps go back (or a ``reset`` event comes), so runs
+    between ``~/reset`` calls stay apart and follow each other on the timeline.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from .cdr import read_float64_multiarray, read_pose_stamped
+
+    wanted = ("pose", "principal_moments", "inertia", "energy", "events", "markers")
+    series: dict[str, dict[tuple[int, int], Any]] = {k: {} for k in wanted}
+    events: list[tuple[int, int, dict]] = []
+    marker_geometry = None
+    run, last_pose, reset_pending = 0, None, False
+    scan = McapScan(path)
+    for schema, channel, message in scan.iter_messages():
+        kind = channel.topic.rsplit("/", 1)[-1]
+        if kind not in series or schema is None or channel.message_encoding != "cdr" \
+                or schema.encoding != "ros2msg":
+            continue   # foreign channels (JSON, schemaless, other types) are not ours
+        try:
+            if kind == "pose":
+                if reset_pending or (last_pose is not None and message.log_time < last_pose):
+                    run += 1
+                    reset_pending = False
+                last_pose = message.log_time
+                _, (_, _, _, qx, qy, qz, qw) = read_pose_stamped(message.data)
+                series["pose"][run, message.log_time] = (qw, qx, qy, qz)
+            elif kind in ("principal_moments", "inertia", "energy"):
+                series[kind][run, message.log_time] = read_float64_multiarray(message.data)
+            elif kind == "events":
+                event = json.loads(deserialize_message(message.data, message_class(schema.name)).data)
+                if event.get("event") == "reset":
+                    reset_pending = True
+                events.append((run + (1 if reset_pending else 0), message.log_time, event))
+            elif kind == "markers" and marker_geometry is None:
+                msg = deserialize_message(message.data, message_class(schema.name))
+                if len(msg.markers) > 4:
+                    marker_geometry = ((run, message.log_time), msg.markers[0].scale, msg.markers[4].points[1])
+        except Exception:   # a message that does not decode as its type: skip it, keep the rest
+            continue
+    keys = sorted(set(series["pose"]) & set(series["principal_moments"]) & set(series["inertia"])
+                  & set(series["energy"]))
+    if not keys:
+        raise ParameterError("mcap", str(path), "a recording of sim_node's topics (pose, principal_moments, "
+                             "inertia and energy at matching times); " + scan.salvage_text())
+    s_hat, mass = np.array([0.0, 0.0, 1.0]), 1.0
+    params = _parameters(scan)
+    if params is not None:
+        s = np.array(params["angular_momentum"], dtype=float)
+        s_hat, mass = s / np.linalg.norm(s), float(params["mass"])
+    elif marker_geometry is not None:   # older recordings and recorder_node: from the marker geometry
+        key, scale, tip = marker_geometry
+        v = np.array([tip.x, tip.y, tip.z])
+        s_hat = v / np.linalg.norm(v)
+        if key in series["principal_moments"]:
+            m = np.asarray(series["principal_moments"][key])
+            mass = float(np.mean(12.0 * m / np.array([scale.x, scale.y, scale.z]) ** 2))
+    # runs one after the other on the timeline, each from the end of the previous one
+    runs = np.array([k[0] for k in keys])
+    stamps = np.array([k[1] for k in keys]) * 1e-9
+    offset = {}
+    start = 0.0
+    for r in np.unique(runs):
+        st = stamps[runs == r]
+        offset[int(r)] = start - st[0]
+        start += st[-1] - st[0] + (st[1] - st[0] if st.size > 1 else 0.0)
+    timeline = stamps + np.array([offset[int(r)] for r in runs])
+    placed = sorted((t * 1e-9 + offset.get(r, 0.0), {**e, "run": r}) for r, t, e in events)
+    data = RunData(
+        t=timeline,
+        quaternion=np.array([series["pose"][k] for k in keys]),
+        moments=np.array([series["principal_moments"][k] for k in keys]),
+        inertia=np.array([series["inertia"][k] for k in keys]),
+        energies=np.array([series["energy"][k] for k in keys]),
+        s_hat=s_hat, mass=mass, events=placed,
+    )
+    return data, scan
+
+
+def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> McapScan:
+    """Write every complete record of ``source`` into a complete MCAP file ``target``.
+
+    Schemas, channels (with their metadata), messages and metadata records are
+    kept as they were; the new file has a summary, statistics and chunk indexes.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    from ..core.outputs import open_output
+
+    scan = McapScan(source)
+    messages = list(scan.iter_messages())   # raises ParameterError for a file that is not MCAP
+    with open_output("out", target, overwrite) as fh:
+        writer = Writer(fh, compression=CompressionType.ZSTD)
+        writer.start(profile=scan.header.profile, library=scan.header.library or "quasirigid_sim recover")
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in scan.schemas.items()}
+        channel_ids = {
+            cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
+            for cid, c in scan.channels.items()}
+        for _, channel, message in messages:
+            writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time,
+                               message.sequence)
+        for record in scan.metadata:
+            writer.add_metadata(record.name, record.metadata)
+        if scan.header.profile == "ros2" and not any(r.name == "rosbag2" for r in scan.metadata):
+            writer.add_metadata("rosbag2", {"serialized_metadata": _bag_metadata(scan, messages, Path(target))})
+        writer.finish()
+    return scan
+
+
+def _bag_metadata(scan: McapScan, messages: list, target: Path) -> str:
+    """rosbag2's metadata YAML for the salvaged messages (a killed writer never wrote it)."""
+    from .mcap_writer import bag_metadata
+
+    counts: dict[int, int] = {}
+    for _, channel, _ in messages:
+        counts[channel.id] = counts.get(channel.id, 0) + 1
+    times = [m.log_time for _, _, m in messages] or [0]
+    topics = [(c.topic, scan.schemas[c.schema_id].name if c.schema_id in scan.schemas else "",
+               c.metadata.get("offered_qos_profiles", ""), counts.get(cid, 0))
+              for cid, c in scan.channels.items()]
+    return bag_metadata(target.name, topics, min(times), max(times))

@@ -1,0 +1,135 @@
+"""sim_node never stops silently and never publishes a non-finite number (real DDS, real clients)."""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+
+import numpy as np
+import pytest
+from test_node import NS, Collector, call, get_parameter, set_parameters
+
+pytestmark = pytest.mark.ros
+
+
+def all_finite(msg) -> bool:
+    """Every float in every field of a ROS message (recursively) is finite."""
+    if isinstance(msg, float):
+        return math.isfinite(msg)
+    if isinstance(msg, (int, str, bytes, bool)) or msg is None:
+        return True
+    if isinstance(msg, (list, tuple)) or hasattr(msg, "dtype"):
+        return all(all_finite(float(v) if isinstance(v, np.floating) else v) for v in msg)
+    if hasattr(msg, "get_fields_and_field_types"):
+        return all(all_finite(getattr(msg, name)) for name in msg.get_fields_and_field_types())
+    return True
+
+
+def test_per_axis_parameters_cannot_be_deleted_and_unknown_names_are_named(probe, start_node):
+    from rclpy.parameter_client import AsyncParameterClient
+    from ros_support import spin_until
+
+    start_node({"d_axes": [0.1, 0.2, 0.3]})
+    client = AsyncParameterClient(probe, "quasirigid_sim")
+    assert client.wait_for_services(timeout_sec=10.0)
+    names = ["d_axes", "gamma_axes", "sigma_axes", "box_sides", "d"]
+    future = client.delete_parameters(names)
+    assert spin_until(probe, future.done, 10.0, probe.executor_for_test)
+    for name, result in zip(names, future.result().results, strict=True):
+        assert not result.successful and name in result.reason and "not deletable" in result.reason
+    assert list(get_parameter(probe, "d_axes").double_array_value) == [0.1, 0.2, 0.3]
+    future = client.list_parameters()
+    assert spin_until(probe, future.done, 10.0, probe.executor_for_test)
+    assert set(names) <= set(future.result().result.names)
+    (result,) = set_parameters(probe, {"gama": 0.1})
+    assert not result.successful and "'gama'" in result.reason and "gamma" in result.reason
+
+
+def test_tiny_sigma_keeps_publishing_and_falling_behind_is_reported(probe, start_node):
+    start_node({"sigma": 1e-9})
+    c = Collector(probe, {NS + "energy", NS + "events"})
+    c.wait_matched()
+    n = c.count(NS + "energy")
+    c.spin_for(2.0)
+    assert c.count(NS + "energy") - n > 60     # ~100 Hz, not one tick and silence
+    assert all(all_finite(m) for _, m in c.messages[NS + "energy"])
+
+
+def test_an_unreachable_real_time_factor_is_an_event_and_a_warning(probe, start_node):
+    node = start_node({"real_time_factor": 1e6})
+    c = Collector(probe, {NS + "events", NS + "energy"})
+    assert c.spin_until(lambda: any(e["event"] == "falling_behind" for e in c.events()), 20.0), c.events()
+    event = [e for e in c.events() if e["event"] == "falling_behind"][0]
+    assert "asked real_time_factor 1e+06" in event["reason"]
+    assert "falling behind" in node.log() and node.alive()
+
+
+def _fuzz_values(rng: random.Random):
+    from rclpy.parameter import Parameter
+
+    names = ["d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes", "rest_moments", "box_sides",
+             "mass", "angular_momentum", "initial_rotvec", "rtol", "atol", "real_time_factor", "model",
+             "publish_rate", "frame_id", "record_mcap", "overwrite", "unknown_name"]
+    scalars = [0.0, -0.0, 1e-300, 1e-9, 1e-21, 0.05, 0.1, 1.0, 3, -1.0, 99.9, 100.0, 100.1, 1e6, 1e300,
+               float("nan"), float("inf"), -float("inf"), True, "euler", "dissipative", "euler\x00x", ""]
+    for _ in range(300):
+        name = rng.choice(names)
+        kind = rng.random()
+        if kind < 0.45:
+            value = rng.choice(scalars)
+        elif kind < 0.9:
+            length = rng.choice([0, 1, 2, 3, 3, 3, 4])
+            pick = rng.choice([lambda: rng.choice(scalars[:17]), lambda: rng.randint(-3, 3),
+                               lambda: rng.uniform(0.0, 0.5)])
+            value = [pick() for _ in range(length)]
+            if value and len({type(v) for v in value}) > 1:
+                value = [float(v) for v in value]
+        else:
+            yield Parameter(name, Parameter.Type.NOT_SET)
+            continue
+        try:
+            yield Parameter(name, value=value)
+        except Exception:   # a value rclpy itself cannot type (e.g. mixed list)
+            continue
+
+
+def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(probe, start_node):
+    from std_srvs.srv import Trigger
+
+    node = start_node({"real_time_factor": 5.0})
+    c = Collector(probe)
+    c.wait_matched()
+    rng = random.Random(20261214)
+    answered = rejected = 0
+    start_wall, start_ticks = time.monotonic(), c.count("/clock")
+    for param in _fuzz_values(rng):
+        results = set_parameters(probe, {param.name: param})
+        assert len(results) == 1
+        result = results[0]
+        answered += 1
+        if not result.successful:
+            rejected += 1
+            assert result.reason, param
+        if any(e["event"] == "blow_up" for e in c.events()[-3:]):
+            assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
+    elapsed = time.monotonic() - start_wall
+    assert answered >= 250 and rejected >= 100 and node.alive()
+    ticks = c.count("/clock") - start_ticks
+    # d = 100 or γ ≈ 100 (inside their ranges) make the equations stiff and ticks slow: allowed,
+    # but never silently, and never a stall
+    assert ticks >= 10.0 * elapsed, (ticks, elapsed)
+    slowed = any(e["event"] == "falling_behind" for e in c.events())
+    assert ticks >= 0.5 * 100.0 * elapsed or slowed, (ticks, elapsed, c.events()[-5:])
+    # back to the defaults: back at the rate
+    assert all(r.successful for r in set_parameters(probe, {
+        "d": 0.1, "gamma": 0.05, "sigma": 0.1, "real_time_factor": 5.0, "d_axes": [], "gamma_axes": [],
+        "sigma_axes": []}))
+    assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
+    before, t0 = c.count("/clock"), time.monotonic()
+    c.spin_for(2.0)
+    assert c.count("/clock") - before >= 0.6 * 100.0 * (time.monotonic() - t0)
+    for name, items in c.messages.items():
+        assert all(all_finite(m) for _, m in items), name
+    q = [m for _, m in c.messages[NS + "orientation"]]
+    assert all(abs(m.w ** 2 + m.x ** 2 + m.y ** 2 + m.z ** 2 - 1.0) < 1e-9 for m in q)

@@ -1,0 +1,165 @@
+"""Reading recordings back (in-process): runs across ~/reset, metadata, foreign and broken files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from quasirigid_sim import Integrator, ParameterError, SimParameters
+from quasirigid_sim.cli import main
+from quasirigid_sim.core.analysis import Event, EventKind
+from quasirigid_sim.ros import messages
+from quasirigid_sim.telemetry.mcap_read import McapScan, read_run, recover
+from quasirigid_sim.telemetry.recording import TopicRecorder
+
+TILT = [np.pi / 2, 0.0, 0.01]
+
+
+def _record_two_runs(path, params: SimParameters, ticks=(150, 80)) -> None:
+    """What sim_node writes around a ~/reset: stamps go back to 0 after a reset event."""
+    recorder = TopicRecorder(path, params=params)
+    builder = messages.MessageBuilder()
+    for run, n in enumerate(ticks):
+        integ = Integrator(params)
+        if run:
+            recorder.write("~/events", messages.event_message(Event(EventKind.RESET, 0.0)), 0.0)
+        for k in range(n):
+            if k:
+                integ.advance(0.01 * k)
+            sample = messages.Sample.from_trajectory(integ.current(), 0)
+            for name, msg in builder.build(sample, with_markers=k % 4 == 0).items():
+                recorder.write(name, msg, sample.t)
+    recorder.close()
+
+
+def test_runs_across_a_reset_stay_apart_and_follow_each_other(tmp_path):
+    path = tmp_path / "two_runs.mcap"
+    params = SimParameters(initial_rotvec=np.array(TILT), mass=2.0, angular_momentum=[0.0, 3.0, 0.0])
+    _record_two_runs(path, params)
+    data, scan = read_run(path)
+    assert scan.complete and len(data) == 150 + 80      # no tick of the second run merged into the first
+    assert np.all(np.diff(data.t) > 0)
+    assert data.t[150] == pytest.approx(data.t[149] + 0.01)   # the second run starts where the first ended
+    np.testing.assert_allclose(data.quaternion[150], data.quaternion[0])   # from the initial state again
+    resets = [(t, e) for t, e in data.events if e["event"] == "reset"]
+    assert len(resets) == 1 and resets[0][0] == pytest.approx(data.t[150]) and resets[0][1]["run"] == 1
+    assert data.mass == 2.0 and np.allclose(data.s_hat, [0, 1, 0])   # from the parameters metadata
+
+
+def test_foreign_channels_are_skipped_and_a_foreign_file_is_one_clear_error(tmp_path, capsys):
+    ours = tmp_path / "ours.mcap"
+    _record_two_runs(ours, SimParameters(initial_rotvec=np.array(TILT)), ticks=(40,))
+    mixed = tmp_path / "mixed.mcap"
+    foreign = tmp_path / "foreign.mcap"
+    for path, with_ours in ((mixed, True), (foreign, False)):
+        with open(path, "wb") as fh:
+            w = Writer(fh)
+            w.start(profile="", library="test")
+            js = w.register_schema("Pose", "jsonschema", b"{}")
+            json_channel = w.register_channel("/quasirigid_sim/pose", "json", js)
+            raw_channel = w.register_channel("/quasirigid_sim/energy", "cdr", 0)   # schemaless
+            for k in range(10):
+                w.add_message(json_channel, k, json.dumps({"x": k}).encode(), k)
+                w.add_message(raw_channel, k, b"\x00\x01\x00\x00garbage", k)
+            if with_ours:
+                scan = McapScan(ours)
+                records = list(scan.iter_messages())
+                schema_ids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in scan.schemas.items()}
+                channels = {}
+                for _, channel, message in records:
+                    if channel.id not in channels:
+                        channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                                  schema_ids[channel.schema_id], channel.metadata)
+                    w.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
+            w.finish()
+    data, _ = read_run(mixed)
+    assert len(data) == 40
+    with pytest.raises(ParameterError, match="a recording of sim_node's topics"):
+        read_run(foreign)
+    assert main(["replay", str(foreign), "--rrd", str(tmp_path / "f.rrd")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "sim_node's topics" in err and not (tmp_path / "f.rrd").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"\x89MCAP0\r\n", bytes(range(256)) * 20])
+def test_empty_cut_or_random_files_are_one_line_exit_2_for_replay_and_recover(tmp_path, capsys, content):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(content)
+    assert main(["replay", str(bad), "--rrd", str(tmp_path / "bad.rrd")]) == 2
+    assert main(["recover", str(bad), str(tmp_path / "out.mcap")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and all("'mcap'" in line for line in lines)
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_file_cut_anywhere_replays_what_it_has_and_recovers_it_whole(tmp_path, capsys):
+    full = tmp_path / "full.mcap"
+    _record_two_runs(full, SimParameters(initial_rotvec=np.array(TILT)), ticks=(300,))
+    blob = full.read_bytes()
+    complete, _ = read_run(full)
+    for cut in (len(blob) // 3, len(blob) // 2, len(blob) - 100):
+        part = tmp_path / f"cut{cut}.mcap"
+        part.write_bytes(blob[:cut])
+        try:
+            data, scan = read_run(part)
+        except ParameterError:   # cut before the first complete tick of every topic
+            continue
+        assert not scan.complete and len(data) <= len(complete)
+        np.testing.assert_array_equal(data.t, complete.t[:len(data)])
+        out = tmp_path / f"rec{cut}.mcap"
+        assert recover(part, out).messages == scan.messages
+        again, rescan = read_run(out)
+        assert rescan.complete and np.array_equal(again.t, data.t)
+    assert main(["replay", str(full), "--until", "nan"]) == 2
+
+
+def test_schema_dependencies_follow_rosbag2s_depth_first_sorted_rule():
+    from quasirigid_sim.telemetry.schemas import SEPARATOR, msg_text, schema_text
+
+    text = schema_text("visualization_msgs/msg/MarkerArray")
+    blocks = text.split("\n" + SEPARATOR + "\n")
+    assert blocks[0] == msg_text("visualization_msgs/MarkerArray")
+    names = [b.split("\n", 1)[0].removeprefix("MSG: ") for b in blocks[1:]]
+    # MarkerArray → {Marker}; Marker's set in order, each followed at once by its own unseen dependencies
+    assert names == ["visualization_msgs/Marker", "builtin_interfaces/Duration", "geometry_msgs/Point",
+                     "geometry_msgs/Pose", "geometry_msgs/Quaternion", "geometry_msgs/Vector3",
+                     "sensor_msgs/CompressedImage", "std_msgs/Header", "builtin_interfaces/Time",
+                     "std_msgs/ColorRGBA", "visualization_msgs/MeshFile", "visualization_msgs/UVCoordinate"]
+    for block, name in zip(blocks[1:], names, strict=True):
+        assert block == f"MSG: {name}\n" + msg_text(name)
+
+
+def _bag_info(path):
+    import yaml
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        stats = reader.get_summary().statistics
+        records = {m.name: m.metadata for m in reader.iter_metadata()}
+    return yaml.safe_load(records["rosbag2"]["serialized_metadata"]), stats, records
+
+
+def test_recordings_carry_rosbag2s_metadata_record_and_recover_adds_it(tmp_path):
+    path = tmp_path / "bag.mcap"
+    _record_two_runs(path, SimParameters(initial_rotvec=np.array(TILT)), ticks=(60,))
+    info, stats, records = _bag_info(path)
+    assert info["version"] == 9 and info["ros_distro"] == "jazzy" and info["storage_identifier"] == "mcap"
+    assert info["message_count"] == stats.message_count
+    assert info["duration"]["nanoseconds"] == stats.message_end_time - stats.message_start_time
+    by_topic = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert by_topic["/quasirigid_sim/pose"]["topic_metadata"]["type"] == "geometry_msgs/msg/PoseStamped"
+    assert by_topic["/quasirigid_sim/pose"]["message_count"] == 60
+    assert by_topic["/quasirigid_sim/events"]["topic_metadata"]["offered_qos_profiles"][0]["durability"] \
+        == "transient_local"
+    assert json.loads(records["quasirigid_sim"]["parameters"])["mass"] == 1.0
+    # cut it before its summary (no rosbag2 record yet), recover: the record is there again
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    recovered = tmp_path / "recovered.mcap"
+    scan = recover(cut, recovered)
+    info2, stats2, _ = _bag_info(recovered)
+    assert info2["message_count"] == stats2.message_count == scan.messages > 0
