@@ -17,13 +17,18 @@ from typing import Any
 from . import __version__
 from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from .core.outputs import check_output
-from .core.parameters import ParameterError, SimParameters
+from .core.parameters import EXACT_SOURCE_ROTVEC, PRESET_TILT, ParameterError, SimParameters
+from .core.run import DEFAULT_DT_OUT, DEFAULT_T_END
 from .progress import Progress
 from .sweep.spec import SpecError
 
-DEFAULT_T_END = 300.0
-DEFAULT_DT_OUT = 0.05
-EXACT_SOURCE_ROTVEC = [math.pi / 2, 0.0, 0.0]
+DEFAULTS = SimParameters()   # every default shown below comes from here
+
+
+def _show(values) -> str:
+    """A default as the user would type it."""
+    values = [float(v) for v in values]
+    return " ".join(f"{v:g}" for v in values) if len(set(values)) > 1 else f"{values[0]:g}"
 
 
 class UsageError(Exception):
@@ -73,7 +78,7 @@ def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str,
         if args.initial_rotvec is not None:
             raise ParameterError("initial_rotvec", args.initial_rotvec,
                                  "not together with --exact-initial-state")
-        overrides["initial_rotvec"] = EXACT_SOURCE_ROTVEC
+        overrides["initial_rotvec"] = list(EXACT_SOURCE_ROTVEC)
     for key, value in overrides.items():
         if value is None:
             continue
@@ -92,27 +97,29 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
                    help="ROS 2 parameter file (/**: ros__parameters: ...), e.g. config/case_e.yaml")
     g.add_argument("--preset", metavar="NAME", help="shipped preset: case_a … case_e (source Fig. 2)")
     g.add_argument("--model", choices=["dissipative", "euler"],
-                   help="dissipative Euler equations or Euler's rigid limit (default dissipative)")
+                   help=f"dissipative Euler equations or Euler's rigid limit (default {DEFAULTS.model})")
     g.add_argument("--d", type=float, nargs="+", metavar="D",
-                   help="orientational diffusion d ≥ 0: D, or D1 D2 D3 per principal axis (default 0.1)")
+                   help=f"orientational diffusion d ≥ 0: D, or D1 D2 D3 per principal axis (default {_show(DEFAULTS.d)})")
     g.add_argument("--gamma", type=float, nargs="+", metavar="G",
-                   help="dilational friction γ ≥ 0: G or G1 G2 G3 (default 0.05)")
+                   help=f"dilational friction γ ≥ 0: G or G1 G2 G3 (default {_show(DEFAULTS.gamma)})")
     g.add_argument("--sigma", type=float, nargs="+", metavar="S",
-                   help="equilibrium covariance Σ > 0 of the moments: S or S1 S2 S3 (default 0.1)")
+                   help=f"equilibrium covariance Σ > 0 of the moments: S or S1 S2 S3 (default {_show(DEFAULTS.sigma)})")
     g.add_argument("--rest-moments", type=float, nargs="+", metavar="M",
-                   help="rest central moments M1 M2 M3 > 0 (default 1/16 1/4 1)")
+                   help=f"rest central moments M1 M2 M3 > 0 (default {_show(DEFAULTS.rest_moments)})")
     g.add_argument("--box-sides", type=float, nargs="+", metavar="A",
                    help="rest body as a box with sides A1 A2 A3 (M = m a²/12); overrides --rest-moments")
-    g.add_argument("--mass", type=float, help="body mass m > 0 (default 1)")
+    g.add_argument("--mass", type=float, help=f"body mass m > 0 (default {DEFAULTS.mass:g})")
     g.add_argument("--angular-momentum", type=float, nargs="+", metavar="S",
-                   help="angular momentum S, lab frame, 3 numbers (default 0 0 4.25)")
+                   help=f"angular momentum S, lab frame, 3 numbers, 1e-100 ≤ |S| ≤ 1e100 "
+                        f"(default {_show(DEFAULTS.angular_momentum)})")
     g.add_argument("--initial-rotvec", type=float, nargs="+", metavar="X",
-                   help="initial rotation vector Λ(0) X Y Z, body→lab (presets: π/2 0 0.01)")
+                   help=f"initial rotation vector Λ(0) X Y Z, body→lab (default and presets: "
+                        f"{_show(DEFAULTS.initial_rotvec)}, e₂ tilted {PRESET_TILT:g} rad from S)")
     g.add_argument("--exact-initial-state", action="store_true",
                    help="the source's Λ(0) = (π/2, 0, 0): e₂ exactly on S, an unstable "
                         "equilibrium whose first flip depends on round-off")
-    g.add_argument("--rtol", type=float, help="relative tolerance, 1e-14 … 1e-3 (default 1e-10)")
-    g.add_argument("--atol", type=float, help="absolute tolerance, 1e-20 … 1e-3 (default 1e-12)")
+    g.add_argument("--rtol", type=float, help=f"relative tolerance, 1e-14 … 1e-3 (default {DEFAULTS.rtol:g})")
+    g.add_argument("--atol", type=float, help=f"absolute tolerance, 1e-20 … 1e-3 (default {DEFAULTS.atol:g})")
 
 
 def make_parser() -> argparse.ArgumentParser:

@@ -25,6 +25,11 @@ from typing import Any
 import numpy as np
 
 MODELS = ("dissipative", "euler")
+#: the presets' explicit tilt from the intermediate axis, Λ(0) = (π/2, 0, PRESET_TILT): the source's
+#: exact state is an unstable equilibrium whose first flip depends on round-off (docs/physics.md, hazard 3)
+PRESET_TILT = 0.01
+#: the source's exact initial state, e₂ exactly on S
+EXACT_SOURCE_ROTVEC = (math.pi / 2, 0.0, 0.0)
 #: allowed |S|: the integrator works with S² and energies ∝ |S|², which must not under- or overflow
 S_NORM_RANGE = (1e-100, 1e100)
 
@@ -93,6 +98,9 @@ def rest_moments_of_box(sides: Any, mass: Any) -> np.ndarray:
 class SimParameters:
     """Everything that defines one run of the model (see module docstring).
 
+    The defaults are the source's case (e) with the presets' tilt: the one home of
+    every default; the node's parameter declarations and the CLI's help derive from it.
+
     Build it with :meth:`from_mapping` (validated) or :meth:`replace`; arrays
     are per principal axis (index 0 ↔ e₁).
     """
@@ -109,7 +117,7 @@ class SimParameters:
         default_factory=lambda: np.array([0.0, 0.0, 4.25])
     )
     initial_rotvec: np.ndarray = dataclasses.field(
-        default_factory=lambda: np.array([math.pi / 2, 0.0, 0.0])
+        default_factory=lambda: np.array([math.pi / 2, 0.0, PRESET_TILT])
     )
     initial_moments: np.ndarray | None = None
     initial_dilational_momentum: np.ndarray | None = None

@@ -23,7 +23,7 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.parameter import Parameter
 
-from ..core.parameters import ParameterError, SimParameters
+from ..core.parameters import EXACT_SOURCE_ROTVEC, ParameterError, SimParameters
 
 RUNTIME, RESET, READ_ONLY = "runtime", "reset", "read-only"
 
@@ -76,13 +76,19 @@ class NodeParameter:
         return f"3 doubles{rng}{extra}"
 
 
-PI_HALF = math.pi / 2
+_CORE = SimParameters()   # the one home of the model's defaults
+
+
+def _triple(values) -> list[float]:
+    return [float(v) for v in values]
+
+
 DECLARATIONS = (
-    NodeParameter("model", "dissipative", "string", RESET,
+    NodeParameter("model", _CORE.model, "string", RESET,
                   "dissipative Euler equations or 'euler' (rigid limit: M fixed, d, gamma, sigma unused)"),
-    NodeParameter("d", 0.1, "double", RUNTIME, "orientational diffusion d (isotropic)", 0.0, 100.0),
-    NodeParameter("gamma", 0.05, "double", RUNTIME, "dilational friction gamma (isotropic)", 0.0, 100.0),
-    NodeParameter("sigma", 0.1, "double", RUNTIME,
+    NodeParameter("d", float(_CORE.d[0]), "double", RUNTIME, "orientational diffusion d (isotropic)", 0.0, 100.0),
+    NodeParameter("gamma", float(_CORE.gamma[0]), "double", RUNTIME, "dilational friction gamma (isotropic)", 0.0, 100.0),
+    NodeParameter("sigma", float(_CORE.sigma[0]), "double", RUNTIME,
                   "equilibrium covariance Sigma of the moments (inverse elastic constant, isotropic)",
                   1e-9, 100.0),
     NodeParameter("d_axes", None, "double[3]", RUNTIME,
@@ -94,19 +100,19 @@ DECLARATIONS = (
     NodeParameter("sigma_axes", None, "double[3]", RUNTIME,
                   "sigma per principal axis; while set it overrides 'sigma'; [] to go back",
                   1e-9, 100.0, optional=True),
-    NodeParameter("rest_moments", [0.0625, 0.25, 1.0], "double[3]", RESET,
+    NodeParameter("rest_moments", _triple(_CORE.rest_moments), "double[3]", RESET,
                   "rest central moments M_rest (eigenvalues of the gyration tensor)", 0.0, None),
     NodeParameter("box_sides", None, "double[3]", RESET,
                   "rest body as a box with these sides (M = m a^2/12); overrides rest_moments while set",
                   0.0, None, optional=True),
-    NodeParameter("mass", 1.0, "double", RESET, "body mass m (box sides, marker size)", 0.0, 1e9),
-    NodeParameter("angular_momentum", [0.0, 0.0, 4.25], "double[3]", RESET,
+    NodeParameter("mass", _CORE.mass, "double", RESET, "body mass m (box sides, marker size)", 0.0, 1e9),
+    NodeParameter("angular_momentum", _triple(_CORE.angular_momentum), "double[3]", RESET,
                   "angular momentum S, lab frame, 1e-100 <= |S| <= 1e100"),
-    NodeParameter("initial_rotvec", [PI_HALF, 0.0, 0.01], "double[3]", RESET,
+    NodeParameter("initial_rotvec", _triple(_CORE.initial_rotvec), "double[3]", RESET,
                   "initial rotation vector Lambda(0), body to lab; the source's exact state is "
-                  "[1.5707963267948966, 0.0, 0.0] (unstable: e2 exactly on S)"),
-    NodeParameter("rtol", 1e-10, "double", RESET, "integrator relative tolerance", 1e-14, 1e-3),
-    NodeParameter("atol", 1e-12, "double", RESET, "integrator absolute tolerance", 1e-20, 1e-3),
+                  f"{list(EXACT_SOURCE_ROTVEC)} (unstable: e2 exactly on S)"),
+    NodeParameter("rtol", _CORE.rtol, "double", RESET, "integrator relative tolerance", 1e-14, 1e-3),
+    NodeParameter("atol", _CORE.atol, "double", RESET, "integrator absolute tolerance", 1e-20, 1e-3),
     NodeParameter("publish_rate", 100.0, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
                   0.1, 1000.0),
     NodeParameter("real_time_factor", 1.0, "double", RUNTIME,

@@ -29,14 +29,13 @@ import numpy as np
 
 from ..core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from ..core.parameters import ParameterError, SimParameters, rest_moments_of_box
-from ..core.run import sample_count
+from ..core.run import DEFAULT_DT_OUT, DEFAULT_T_END, sample_count
 from ..core.summary import DetectorSettings
 
 PER_AXIS = ("d", "gamma", "sigma", "rest_moments", "box_sides")
 SCALARS = ("d", "gamma", "sigma", "mass", "rtol", "atol", "angular_momentum_norm", "tilt")
 AXIS_NAMES = SCALARS + tuple(f"{k}{i}" for k in PER_AXIS for i in (1, 2, 3))
 DESIGNS = ("lhs", "random")
-DEFAULT_T_END, DEFAULT_DT_OUT = 300.0, 0.05
 #: thresholds a spec may set (degrees are converted), with DetectorSettings' names
 THRESHOLDS = ("flip_threshold", "relaxed_angle_deg", "hold_time", "fit_max", "fit_min",
               "fit_min_samples", "fit_min_efolds")

@@ -1,0 +1,55 @@
+"""One source of defaults: the core's parameter set; node, CLI help and README agree with it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quasirigid_sim import SimParameters
+from quasirigid_sim.cli import main, make_parser
+from quasirigid_sim.ros.parameters import DECLARATION_BY_NAME
+
+# the source's case (e) with the presets' tilt, written out independently of the code
+CASE_E = {"model": "dissipative", "d": 0.1, "gamma": 0.05, "sigma": 0.1, "rest_moments": [0.0625, 0.25, 1.0],
+          "mass": 1.0, "angular_momentum": [0.0, 0.0, 4.25], "initial_rotvec": [math.pi / 2, 0.0, 0.01],
+          "rtol": 1e-10, "atol": 1e-12}
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_core_defaults_are_case_e_with_the_presets_tilt():
+    core = SimParameters()
+    for key, value in CASE_E.items():
+        got = getattr(core, key)
+        assert (got == value) if isinstance(value, str) else np.allclose(got, value), key
+
+
+def test_node_declarations_take_the_core_defaults():
+    for key, value in CASE_E.items():
+        default = DECLARATION_BY_NAME[key].default
+        assert (default == value) if isinstance(value, str) else np.allclose(default, value), key
+
+
+def test_cli_help_states_the_core_defaults():
+    run = next(a for a in make_parser()._subparsers._group_actions[0].choices.values() if a.prog.endswith("run"))
+    text = " ".join(run.format_help().split())
+    for fragment in ("(default dissipative)", "(default 0.1)", "(default 0.05)", "(default 0.0625 0.25 1)",
+                     "(default 1)", "(default 0 0 4.25)", "1.5708 0 0.01", "(default 1e-10)", "(default 1e-12)"):
+        assert fragment in text, fragment
+
+
+def test_readme_parameter_table_states_the_same_defaults():
+    text = README.read_text()
+    assert "| `d`, `gamma`, `sigma` | 0.1, 0.05, 0.1 |" in text
+    assert "| `initial_rotvec` | [π/2, 0, 0.01] |" in text
+    assert "| `angular_momentum` | [0, 0, 4.25] |" in text
+
+
+@pytest.mark.slow
+def test_cli_without_a_preset_runs_what_the_node_runs_and_the_exact_flag_changes_it(capsys):
+    assert main(["run", "--t-end", "80", "--no-progress"]) == 0
+    assert "verdict: relaxed" in capsys.readouterr().out        # as sim_node's default (case (e))
+    assert main(["run", "--t-end", "30", "--no-progress", "--exact-initial-state"]) == 0
+    assert "verdict: intermediate" in capsys.readouterr().out   # the unstable equilibrium, untouched
