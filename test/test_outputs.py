@@ -96,3 +96,19 @@ def test_recorder_node_refuses_an_existing_output(start_node, tmp_path):
     node.proc.wait(30)
     assert node.proc.returncode == 2, node.log()
     assert existing.read_bytes() == PRECIOUS and "'output'" in node.log() and "Traceback" not in node.log()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("content", [b"/**:\n  ros__parameters:\n    d: [0.1\n",
+                                     b"/**:\n  ros__parameters:\n    d: 0.1\n\xff\xfe\n", None])
+def test_sim_node_bad_params_file_is_one_line_and_exit_2(start_node, tmp_path, content):
+    path = tmp_path / "params.yaml"
+    if content is not None:
+        path.write_bytes(content)
+    node = start_node(params_file=path)
+    node.proc.wait(30)
+    log = node.log()
+    assert node.proc.returncode == 2, log
+    ours = [line for line in log.splitlines() if line.startswith("sim_node: error:")]
+    # (rcl itself logs one "[ERROR] ... Failed to parse global arguments" line first, from C)
+    assert "Traceback" not in log and len(ours) == 1 and "params file" in ours[0] and str(path) in ours[0]

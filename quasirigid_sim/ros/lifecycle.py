@@ -21,7 +21,11 @@ def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None 
     rclpy's global one is collected at exit and then prints a traceback from
     its guard condition.
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as err:   # rcl's own argument parsing: a bad --params-file, a bad --ros-args
+        print(f"{program}: error: {_rcl_message(err)}", file=sys.stderr)
+        return 2
     node = None
     status = 0
     executor = SingleThreadedExecutor()
@@ -47,3 +51,9 @@ def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None 
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _rcl_message(err: Exception) -> str:
+    """rcl's error text without its C source locations (", at /project/src/...")."""
+    text = str(err).split(", at /")[0]
+    return text.replace("failed to initialize rcl: ", "")
