@@ -1,4 +1,4 @@
-"""sim_node at 100 Hz: CPU share, inter-arrival jitter, largest real_time_factor.
+"""sim_node at 100 Hz: CPU share, inter-arrival jitter, largest real_time_factor; thread vs rclpy timer.
 
 Starts sim_node as a subprocess (localhost discovery, a private domain) and
 subscribes from this process. Prints measured numbers, side by side in one
@@ -72,9 +72,10 @@ class Probe:
             raise RuntimeError(result.reason)
 
 
-def start(extra: list[str]) -> subprocess.Popen:
+def start(extra: list[str], stepping: str = "thread") -> subprocess.Popen:
     cmd = [str(VENV_BIN / "sim_node"), "--ros-args", "-p", "publish_rate:=100.0", *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {**os.environ, "QUASIRIGID_STEPPING": stepping}
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
 
 
 def measure(probe: Probe, proc: psutil.Process, seconds: float) -> dict[str, float]:
@@ -98,8 +99,8 @@ def measure(probe: Probe, proc: psutil.Process, seconds: float) -> dict[str, flo
     }
 
 
-def run(label: str, extra: list[str], seconds: float, probe: Probe) -> dict[str, float]:
-    node = start(extra)
+def run(label: str, extra: list[str], seconds: float, probe: Probe, stepping: str = "thread") -> dict[str, float]:
+    node = start(extra, stepping)
     try:
         probe.wait_for_data()
         probe.spin(1.0)  # let discovery and the first samples settle
@@ -144,6 +145,9 @@ def main() -> None:
     print(f"sim_node, 100 Hz, real_time_factor 1, {args.seconds:g} s windows "
           f"(ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}, localhost discovery):")
     base = run("recording off", [], args.seconds, probe)
+    timer = run("rclpy timer instead (compare)", [], args.seconds, probe, stepping="rclpy_timer")
+    print(f"stepping thread vs rclpy timer: CPU {base['cpu']:.1f} % vs {timer['cpu']:.1f} %, "
+          f"jitter p99 {base['jitter_p99']:.2f} ms vs {timer['jitter_p99']:.2f} ms")
     if args.record:
         with tempfile.TemporaryDirectory() as tmp:
             rec = run("recording on (record_mcap)", ["-p", f"record_mcap:={tmp}/bench.mcap"],

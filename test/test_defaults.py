@@ -53,3 +53,15 @@ def test_cli_without_a_preset_runs_what_the_node_runs_and_the_exact_flag_changes
     assert "verdict: relaxed" in capsys.readouterr().out        # as sim_node's default (case (e))
     assert main(["run", "--t-end", "30", "--no-progress", "--exact-initial-state"]) == 0
     assert "verdict: intermediate" in capsys.readouterr().out   # the unstable equilibrium, untouched
+
+
+def test_node_only_keys_of_parameter_files_match_the_node_declarations():
+    from quasirigid_sim.core.config import NODE_KEYS
+    from quasirigid_sim.nodes.sim_node import RUNTIME_MODEL_KEYS
+    from quasirigid_sim.ros.parameters import DECLARATIONS, RUNTIME
+
+    declared = {d.name for d in DECLARATIONS}
+    assert set(NODE_KEYS) == (declared - set(SimParameters.KEYS)) | {"use_sim_time"}
+    assert declared - set(NODE_KEYS) <= set(SimParameters.KEYS)
+    assert RUNTIME_MODEL_KEYS == {"d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes"}
+    assert all(DECLARATION_BY_NAME[k].applies == RUNTIME for k in RUNTIME_MODEL_KEYS)

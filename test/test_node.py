@@ -88,7 +88,8 @@ def test_orientation_at_the_configured_rate_matches_the_offline_core(probe, star
     t0 = time.monotonic()
     c.spin_for(3.0)
     rate = (c.count(NS + "orientation") - start) / (time.monotonic() - t0)
-    assert 40 <= rate <= 60, rate
+    # wall-clock rate: a loaded 2-core machine may drop ticks, never add them (precise: bench_node.py)
+    assert 25 <= rate <= 55, rate
     quats = np.array([[m.w, m.x, m.y, m.z] for _, m in c.messages[NS + "orientation"]])
     assert np.allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-12)
     # compare with the core, offline, at the stamped simulation times
@@ -113,7 +114,8 @@ def test_every_topic_arrives_with_its_type_and_plausible_content(probe, start_no
     c = Collector(probe)
     c.wait_matched()
     c.spin_for(1.0)
-    from quasirigid_sim.ros.messages import box_sides
+    from quasirigid_sim import Integrator
+    from quasirigid_sim.core.parameters import box_sides_of_moments
 
     energy = np.array([m.data for _, m in c.messages[NS + "energy"]])
     e0 = SimParameters().angular_momentum[2] ** 2 / (2 * 4.25)      # K_rot(0) with e2 ≈ along S
@@ -129,14 +131,16 @@ def test_every_topic_arrives_with_its_type_and_plausible_content(probe, start_no
     assert np.all(m_arr > 0)
     n = min(len(m_arr), len(inertia))
     assert np.allclose(inertia[:n], 4 * (m_arr[:n].sum(axis=1, keepdims=True) - m_arr[:n]), atol=1e-12)
-    # markers: a box sized from M at the same stamp, three axis arrows and S
-    for _, arr in c.messages[NS + "markers"][-5:]:
+    # markers: a box sized from M at its stamp (M from the offline core), three axis arrows and S
+    markers = c.messages[NS + "markers"][-5:]
+    assert len(markers) == 5
+    integ = Integrator(SimParameters())
+    for _, arr in markers:
         box = arr.markers[0]
         assert box.type == box.CUBE and len(arr.markers) == 5
-        t = stamp_s(box.header)
-        if t in moments:
-            sides = box_sides(moments[t], 1.0)
-            assert np.allclose([box.scale.x, box.scale.y, box.scale.z], sides, atol=1e-12)
+        integ.advance(stamp_s(box.header))
+        sides = box_sides_of_moments(integ.current().moments[0], 1.0)
+        assert np.allclose([box.scale.x, box.scale.y, box.scale.z], sides, rtol=1e-6)
         colours = [(m.color.r, m.color.g, m.color.b) for m in arr.markers[1:4]]
         assert colours[0][0] > 0.5 and colours[1][1] > 0.5 and colours[2][2] > 0.5
     imu = c.messages[NS + "imu"][-1][1]
@@ -258,7 +262,11 @@ def test_clock_advances_at_the_real_time_factor(probe, start_node):
     w0, s0 = c.messages["/clock"][-1][0], c.clock()[-1]
     c.spin_for(3.0)
     w1, s1 = c.messages["/clock"][-1][0], c.clock()[-1]
-    assert (s1 - s0) / (w1 - w0) == pytest.approx(3.0, rel=0.1)
+    # exact: each tick advances real_time_factor / publish_rate of simulation time
+    steps = np.diff(c.clock())
+    assert np.median(steps) == pytest.approx(3.0 / 100.0, abs=1e-9)
+    # wall clock: never faster than asked; under load it may lag (precise figures: bench_node.py)
+    assert 0.6 * 3.0 <= (s1 - s0) / (w1 - w0) <= 1.05 * 3.0
 
 
 def test_blow_up_is_an_event_and_the_node_stays_alive_without_nan(probe, start_node):

@@ -177,17 +177,49 @@ def test_parameters_change_between_advances_without_restart(case_params):
     assert traj.dissipated_energy[0] == 0.0 and traj.dissipated_energy[-1] > 0
 
 
-def test_deterministic_run_to_run(case_params):
-    a = simulate(case_params("e"), 100.0, 0.1).trajectory.y
-    b = simulate(case_params("e"), 100.0, 0.1).trajectory.y
-    assert np.array_equal(a, b)
+def test_deterministic_across_processes(case_params):
+    import hashlib
+    import subprocess
+    import sys
+
+    code = ("import hashlib, numpy as np; from quasirigid_sim import SimParameters, simulate; "
+            "p = SimParameters(d=0.1, gamma=0.05, initial_rotvec=[np.pi / 2, 0, 0.01]); "
+            "print(hashlib.sha256(simulate(p, 100.0, 0.1).trajectory.y.tobytes()).hexdigest())")
+    here = hashlib.sha256(simulate(case_params("e"), 100.0, 0.1).trajectory.y.tobytes()).hexdigest()
+    others = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                             check=True).stdout.strip() for _ in range(2)]
+    assert others == [here, here]
 
 
-def test_soft_body_changes_the_intermediate_axis_is_reported(case_params):
+def test_soft_body_inertia_is_reported_as_it_moves(case_params):
     # inertia over time is reported, not assumed: with Σ = 0.1 the moments move
-    traj = simulate(case_params("e"), 100.0, 0.1).trajectory
+    params = case_params("e")
+    traj = simulate(params, 400.0, 0.5).trajectory   # γ = 0.05 damps the shape by e⁻¹⁰ by then
+    m = traj.moments
+    np.testing.assert_allclose(traj.inertia, 4 * (m.sum(axis=1, keepdims=True) - m), rtol=1e-14)
     assert np.ptp(traj.inertia[:, 0]) > 0.5
-    assert traj.inertia.shape == (len(traj), 3)
+    # relaxed: I at the centrifugal fixed point, not at the rest shape (5, 4.25, 1.25)
+    moments, _ = centrifugal_equilibrium(params)
+    np.testing.assert_allclose(traj.inertia[-1], 4 * (moments.sum() - moments), rtol=1e-4)
+    assert abs(traj.inertia[-1, 0] - 5.0) > 0.5
+
+
+def test_moments_past_their_energy_bound_are_their_own_typed_status():
+    from quasirigid_sim.core import dop853
+    from quasirigid_sim.core.equations import apply_moment_bound
+    from quasirigid_sim.core.integrator import failure_reason
+    from quasirigid_sim.core.layout import P_MOMENT_LIMIT, SHAPE_0
+
+    params = SimParameters(initial_rotvec=[np.pi / 2, 0, 0.01])
+    y = initial_state(params)
+    p = pack_parameters(params)
+    apply_moment_bound(y, p)
+    K = np.zeros((dop853.N_K_ROWS, y.size))
+    inside, outside = y.copy(), y.copy()
+    outside[SHAPE_0] = np.sqrt(p[P_MOMENT_LIMIT] * 1.01)   # M₁ 1 % past its bound
+    assert dop853.accept(y.copy(), np.zeros_like(y), inside, K, p) == SolverStatus.OK
+    assert dop853.accept(y.copy(), np.zeros_like(y), outside, K, p) == SolverStatus.MOMENTS_UNBOUNDED
+    assert "energy bound" in failure_reason(SolverStatus.MOMENTS_UNBOUNDED, outside, None)
 
 
 def test_moments_respect_the_energy_bound(case_params):

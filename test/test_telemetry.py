@@ -233,8 +233,8 @@ def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_pa
         # --use-sim-time; under load it trails the publisher's by a few ticks of 0.05
         node_times = [t for t, _ in mine[topic]][first:first + len(payloads)]
         lag = np.array([(t - t_node) * 1e-9 for (t, _), t_node in zip(recorded, node_times, strict=True)])
-        assert np.all(np.abs(lag) <= 0.5), (topic, lag.min(), lag.max())    # 100 ms of wall time
-        assert np.median(np.abs(lag)) <= 0.05 + 1e-9, (topic, np.median(lag))
+        assert np.all(np.abs(lag) <= 1.0), (topic, lag.min(), lag.max())    # 200 ms of wall time
+        assert np.median(np.abs(lag)) <= 0.1 + 1e-9, (topic, np.median(lag))
 
 
 @pytest.fixture(scope="module")

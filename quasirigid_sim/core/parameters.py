@@ -83,6 +83,16 @@ def vector3(name: str, value: Any, *, nonzero: bool = False) -> np.ndarray:
     return out
 
 
+def box_sides_of_moments(moments: Any, mass: float) -> np.ndarray:
+    """Sides a_α = √(12 M_α / m) of the homogeneous box with central moments M_α (the inverse)."""
+    return np.sqrt(12.0 * np.asarray(moments, dtype=float) / mass)
+
+
+def mass_of_box(moments: Any, sides: Any) -> float:
+    """m = 12 M_α / a_α² of a homogeneous box (mean over the axes), from its moments and sides."""
+    return float(np.mean(12.0 * np.asarray(moments, dtype=float) / np.asarray(sides, dtype=float) ** 2))
+
+
 def rest_moments_of_box(sides: Any, mass: Any) -> np.ndarray:
     """Central moments M_α = m a_α² / 12 of a homogeneous box with sides a_α."""
     mass_value = _as_float("mass", mass, "a finite number > 0")

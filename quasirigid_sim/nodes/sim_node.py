@@ -8,13 +8,16 @@ every stamp and ``/clock``. ``real_time_factor = 0`` runs as fast as possible
 
 The timer is a thread of its own on absolute deadlines rather than an rclpy
 timer: rclpy's executor rebuilds its wait set on every wake-up, which at
-100 Hz cost more CPU than the simulation and gave 4–5 ms p99 jitter. The
-executor (main thread) serves parameters and services; a lock keeps the two
-from touching the integrator at once.
+100 Hz costs more CPU than the simulation and more jitter
+(``benchmarks/bench_node.py`` measures both; ``QUASIRIGID_STEPPING=rclpy_timer``
+selects the rclpy timer for that comparison). The executor (main thread)
+serves parameters and services; a lock keeps the two from touching the
+integrator at once.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -32,12 +35,19 @@ from ..core.outputs import check_output
 from ..core.parameters import ParameterError, SimParameters
 from ..ros import messages
 from ..ros.lifecycle import run_node
-from ..ros.parameters import DECLARATION_BY_NAME, DECLARATIONS, RUNTIME, check_type, validate_values
+from ..ros.parameters import (
+    DECLARATION_BY_NAME,
+    DECLARATIONS,
+    MODEL_KEYS,
+    RUNTIME,
+    check_type,
+    validate_values,
+)
 from ..telemetry.sink import TelemetrySink
 
 NODE_NAME = "quasirigid_sim"
-# parameters that the integrator takes on the very next step
-RUNTIME_MODEL_KEYS = ("d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes")
+#: model parameters that the integrator takes on the very next step (from the declarations)
+RUNTIME_MODEL_KEYS = frozenset(d.name for d in DECLARATIONS if d.applies == RUNTIME and d.name in MODEL_KEYS)
 
 
 class LagMonitor:
@@ -108,7 +118,11 @@ class SimNode(Node):
             f"at {self._rate:g} Hz, real_time_factor {self._real_time_factor:g}")
         self._publish_state()
         self._thread = threading.Thread(target=self._run, name="sim_loop", daemon=True)
-        self._thread.start()
+        self._timer = None
+        if os.environ.get("QUASIRIGID_STEPPING") == "rclpy_timer":   # bench_node.py's comparison
+            self._timer = self.create_timer(1.0 / self._rate, self._guarded_tick)
+        else:
+            self._thread.start()
 
     def _open_sinks(self) -> None:
         # every output is checked before any is opened: a refused start leaves existing files alone
@@ -172,7 +186,7 @@ class SimNode(Node):
         names = {p.name for p in params}
         if "real_time_factor" in names:
             self._real_time_factor = float(self._values["real_time_factor"])
-        if names & set(RUNTIME_MODEL_KEYS):
+        if names & RUNTIME_MODEL_KEYS:
             self._integrator.set_parameters(validate_values(self._values))
         pending = [n for n in names if DECLARATION_BY_NAME[n].applies != RUNTIME]
         if pending:
@@ -206,18 +220,24 @@ class SimNode(Node):
         """The parameters the simulation runs with now."""
         return self._integrator.params
 
+    def _guarded_tick(self) -> bool:
+        """One tick; False once the context is shut down. Any failure takes the blow-up path."""
+        try:
+            self._tick()
+        except Exception as err:
+            if not self.context.ok():
+                return False  # shut down in the middle of a publish (rclpy raises its RCLError)
+            with self._lock:   # never a silent death of the loop: the typed blow-up path
+                self._blow_up(f"internal error in the stepping loop: {type(err).__name__}: {err}",
+                              self._integrator.t)
+        return True
+
     def _run(self) -> None:
         period = 1.0 / self._rate
         deadline = time.perf_counter()
         while not self._stop.is_set() and self.context.ok():
-            try:
-                self._tick()
-            except Exception as err:
-                if not self.context.ok():
-                    return  # shut down in the middle of a publish (rclpy raises its RCLError)
-                with self._lock:   # never a silent death of the loop: the typed blow-up path
-                    self._blow_up(f"internal error in the stepping loop: {type(err).__name__}: {err}",
-                                  self._integrator.t)
+            if not self._guarded_tick():
+                return
             if self._real_time_factor == 0 and not self._paused and self._failed is None:
                 deadline = time.perf_counter()
                 time.sleep(0)  # as fast as possible, but let the executor thread in
@@ -285,6 +305,8 @@ class SimNode(Node):
     def close(self) -> None:
         """Stop stepping, then flush and close the telemetry writers."""
         self._stop.set()
+        if self._timer is not None:
+            self._timer.cancel()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         for sink in self.sinks:

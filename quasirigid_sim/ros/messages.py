@@ -20,6 +20,7 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, Stri
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.analysis import Event
+from ..core.parameters import box_sides_of_moments
 from ..core.trajectory import Trajectory
 
 #: telemetry: reliable, keep the last 10 (a slow subscriber skips, never stalls the sim)
@@ -43,7 +44,6 @@ class Topic:
     name: str
     msg_type: type
     qos: QoSProfile
-    description: str
 
     @property
     def type_name(self) -> str:
@@ -52,21 +52,22 @@ class Topic:
         return f"{module}/msg/{self.msg_type.__name__}"
 
 
+#: what each carries: the README's topic table
 TOPICS = (
-    Topic("~/orientation", Quaternion, TELEMETRY_QOS, "body→lab rotation, unit quaternion"),
-    Topic("~/pose", PoseStamped, TELEMETRY_QOS, "frame world, same orientation, position 0"),
-    Topic("~/principal_moments", Float64MultiArray, TELEMETRY_QOS, "[M1, M2, M3] central moments"),
-    Topic("~/inertia", Float64MultiArray, TELEMETRY_QOS, "[I1, I2, I3] principal moments of inertia"),
-    Topic("~/energy", Float64MultiArray, TELEMETRY_QOS, "[K_rot, K_dil, V_el, E_mech, E_dissipated]"),
-    Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS, "angular velocity of the body, lab frame"),
-    Topic("~/imu", Imu, TELEMETRY_QOS, "virtual IMU on the body: orientation, body-frame gyro, zero accel"),
-    Topic("~/markers", MarkerArray, TELEMETRY_QOS,
-          "box sized by the moments, e1 e2 e3 and S arrows (at most MARKER_RATE Hz)"),
-    Topic("~/events", String, EVENTS_QOS, "JSON: flip, relaxed, blow_up, reset"),
-    Topic("/clock", Clock, CLOCK_QOS, "simulation time"),
+    Topic("~/orientation", Quaternion, TELEMETRY_QOS),
+    Topic("~/pose", PoseStamped, TELEMETRY_QOS),
+    Topic("~/principal_moments", Float64MultiArray, TELEMETRY_QOS),
+    Topic("~/inertia", Float64MultiArray, TELEMETRY_QOS),
+    Topic("~/energy", Float64MultiArray, TELEMETRY_QOS),
+    Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS),
+    Topic("~/imu", Imu, TELEMETRY_QOS),
+    Topic("~/markers", MarkerArray, TELEMETRY_QOS),
+    Topic("~/events", String, EVENTS_QOS),
+    Topic("/clock", Clock, CLOCK_QOS),
 )
 
-#: markers are for eyes: at most this many per second of wall time
+#: markers are for eyes: at most this many per second — of wall time from sim_node, of
+#: simulation time in offline recordings (which have no wall clock)
 MARKER_RATE = 25.0
 ENERGY_LABELS = ("K_rot", "K_dil", "V_el", "E_mech", "E_dissipated")
 MOMENT_LABELS = ("M1", "M2", "M3")
@@ -103,11 +104,6 @@ def _arrow(ident: int, direction, length: float, rgba, frame: str) -> Marker:
     m.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
     m.pose.orientation.w = 1.0
     return m
-
-
-def box_sides(moments: np.ndarray, mass: float) -> np.ndarray:
-    """Sides a_α = √(12 M_α / m) of the box with the given central moments."""
-    return np.sqrt(12.0 * np.asarray(moments) / mass)
 
 
 @dataclasses.dataclass
@@ -215,7 +211,7 @@ class MessageBuilder:
         for marker in self.markers.markers:
             marker.header.stamp = now
         box.pose.orientation = orientation
-        sx, sy, sz = (float(v) for v in box_sides(sample.moments, sample.mass))
+        sx, sy, sz = (float(v) for v in box_sides_of_moments(sample.moments, sample.mass))
         box.scale = Vector3(x=sx, y=sy, z=sz)
         directions = [*sample.principal_axes, sample.angular_momentum / np.linalg.norm(sample.angular_momentum)]
         for marker, direction, length in zip(arrows, directions, (1.5, 1.5, 1.5, 2.0), strict=True):

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..core.config import ConfigError, preset_path, read_parameter_file, split_parameters
-from ..core.parameters import ParameterError, SimParameters, rest_moments_of_box
+from ..core.parameters import ParameterError, SimParameters, box_sides_of_moments, rest_moments_of_box
 from ..core.run import DEFAULT_DT_OUT, DEFAULT_T_END, sample_count
 from ..core.summary import DetectorSettings
 
@@ -129,7 +129,7 @@ def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
     values = dict(base_values)
     triples = {"d": base.d.copy(), "gamma": base.gamma.copy(), "sigma": base.sigma.copy(),
                "rest_moments": base.rest_moments.copy(),
-               "box_sides": np.sqrt(12.0 * base.rest_moments / base.mass)}
+               "box_sides": box_sides_of_moments(base.rest_moments, base.mass)}
     changed: set[str] = set()
     for name, value in swept.items():
         if name in ("d", "gamma", "sigma"):

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.parameters import ParameterError
+from ..core.parameters import ParameterError, mass_of_box
 
 #: metadata record of the run's parameters, written by the node's and the CLI's recordings
 PARAMETERS_METADATA = "quasirigid_sim"
@@ -199,7 +199,7 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
         s_hat = v / np.linalg.norm(v)
         if key in series["principal_moments"]:
             m = np.asarray(series["principal_moments"][key])
-            mass = float(np.mean(12.0 * m / np.array([scale.x, scale.y, scale.z]) ** 2))
+            mass = mass_of_box(m, [scale.x, scale.y, scale.z])
     # runs one after the other on the timeline, each from the end of the previous one
     runs = np.array([k[0] for k in keys])
     stamps = np.array([k[1] for k in keys]) * 1e-9

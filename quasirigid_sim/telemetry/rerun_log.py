@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.parameters import box_sides_of_moments
 from .mcap_read import McapScan, RunData, read_run
 
 APP_ID = "quasirigid_sim"
@@ -142,7 +143,7 @@ def send_run(rec: Any, data: RunData, *, static: bool = True, trace_every: int =
                     columns=rr.Transform3D.columns(quaternion=np.column_stack([q[:, 1:], q[:, :1]])),
                     recording=rec)
     # drawn at BOX_SCALE of its size, so it sits inside the unit sphere of the traces
-    sides = BOX_SCALE * np.sqrt(12.0 * data.moments / data.mass)
+    sides = BOX_SCALE * box_sides_of_moments(data.moments, data.mass)
     rr.send_columns("world/body/box", indexes=[times], columns=rr.Boxes3D.columns(half_sizes=sides / 2),
                     recording=rec)
     axes = data.principal_axes
