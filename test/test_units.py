@@ -117,3 +117,28 @@ def test_mcap_writer_writes_a_file_an_independent_reader_decodes(tmp_path):
     with McapWriter(tmp_path / "again.mcap") as writer:
         writer.add_channel("/x", "std_msgs/msg/String", [messages.EVENTS_QOS])
         assert writer.message_count == 0
+
+
+def test_rerun_sink_logs_ticks_and_events_from_the_samples(tmp_path):
+    import os
+
+    from test_telemetry import entity_columns, rerun_cli
+
+    from quasirigid_sim.core.analysis import Event, EventKind
+    from quasirigid_sim.telemetry.rerun_log import RerunSink
+
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    rrd = tmp_path / "live.rrd"
+    sink = RerunSink(f"save:{rrd}", 1.0, np.array([0.0, 0.0, 1.0]), flush_every=7)
+    integ = Integrator(SimParameters(initial_rotvec=np.array(TILT)))
+    builder = messages.MessageBuilder()
+    for k in range(1, 31):
+        integ.advance(0.05 * k)
+        sample = messages.Sample.from_trajectory(integ.current(), 0)
+        sink.tick(sample, builder.build(sample))       # no /clock-last ordering needed any more
+    flip = Event(EventKind.FLIP, 1.2, direction=1)
+    sink.event(flip, messages.event_message(flip), 1.2)
+    sink.close()
+    assert rerun_cli("rrd", "verify", rrd).returncode == 0
+    columns = entity_columns(rrd)
+    assert {"/world/body", "/plots/energy/K_rot", "/events"} <= set(columns)

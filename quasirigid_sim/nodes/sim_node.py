@@ -286,8 +286,11 @@ class SimNode(Node):
             return
         self._ticks += 1
         with_markers = self._ticks % self._marker_every == 0 or self._ticks == 1
-        for name, msg in self._builder.build(sample, with_markers).items():
-            self._publish(name, msg, sample.t)
+        built = self._builder.build(sample, with_markers)
+        for name, msg in built.items():
+            self._topic_publishers[name].publish(msg)
+        for sink in self.sinks:
+            sink.tick(sample, built)
         for event in self._detector.update(sample.t, float(traj.axis_alignment[0, 1]),
                                            float(traj.precession_angle[0])):
             self._publish_event(event)
@@ -295,12 +298,10 @@ class SimNode(Node):
     def _publish_event(self, event: Event) -> None:
         if event.kind in (EventKind.FLIP, EventKind.RELAXED):
             self.get_logger().info(f"{event.kind} at t = {event.t:.3f}")
-        self._publish("~/events", messages.event_message(event), self._integrator.t)
-
-    def _publish(self, name: str, msg: Any, t: float) -> None:
-        self._topic_publishers[name].publish(msg)
+        msg = messages.event_message(event)
+        self._topic_publishers["~/events"].publish(msg)
         for sink in self.sinks:
-            sink.write(name, msg, t)
+            sink.event(event, msg, self._integrator.t)
 
     def close(self) -> None:
         """Stop stepping, then flush and close the telemetry writers."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,15 @@ class TopicRecorder:
         """Record ``msg`` published on ``name`` (relative name) at simulation time ``t``."""
         self.writer.write_message(self.resolved[name], msg, t)
 
+    def tick(self, sample: messages.Sample, built: Mapping[str, Any]) -> None:
+        """Every message of one tick (the TelemetrySink interface)."""
+        for name, msg in built.items():
+            self.write(name, msg, sample.t)
+
+    def event(self, event: Event, msg: Any, t: float) -> None:
+        """An ``~/events`` message (the TelemetrySink interface)."""
+        self.write("~/events", msg, t)
+
     def close(self) -> None:
         """Finish the file (summary and index)."""
         self.writer.close()
@@ -58,12 +68,12 @@ def write_trajectory(path: str | Path, traj: Trajectory, events: list[Event],
     try:
         for i in range(len(traj)):
             sample = messages.Sample.from_trajectory(traj, i)
-            for name, msg in builder.build(sample, with_markers=i % marker_every == 0).items():
-                recorder.write(name, msg, sample.t)
+            recorder.tick(sample, builder.build(sample, with_markers=i % marker_every == 0))
             while pending and pending[0].t <= sample.t:
-                recorder.write("~/events", messages.event_message(pending.pop(0)), sample.t)
+                event = pending.pop(0)
+                recorder.event(event, messages.event_message(event), sample.t)
         for event in pending:   # e.g. a blow-up after the last sample
-            recorder.write("~/events", messages.event_message(event), float(traj.t[-1]))
+            recorder.event(event, messages.event_message(event), float(traj.t[-1]))
     finally:
         recorder.close()
     return recorder.writer.message_count

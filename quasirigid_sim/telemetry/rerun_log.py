@@ -22,7 +22,6 @@ Entities (timeline ``sim_time``, simulation seconds):
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -250,6 +249,7 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
     for rec in recs:
         send_run(rec, data, trace_every=max(1, round(0.1 / dt)))
         rec.flush()
+        rec.disconnect()   # the .rrd is complete when replay returns, not only at process exit
     return target, scan
 
 
@@ -280,31 +280,23 @@ class RerunSink:
         self.s_hat = s_hat
         self.flush_every = flush_every
         self._rows: dict[str, list] = {"t": [], "q": [], "m": [], "i": [], "e": []}
-        self._current: dict[str, Any] = {}
         self._history: list[tuple] = []
         self._static_sent = False
         self._events: list[tuple[float, dict]] = []
 
-    def write(self, name: str, msg: Any, t: float) -> None:
-        """Take one published message (same interface as the MCAP recorder)."""
-        if name == "~/pose":
-            o = msg.pose.orientation
-            self._current["q"] = (o.w, o.x, o.y, o.z)
-        elif name == "~/principal_moments":
-            self._current["m"] = tuple(msg.data)
-        elif name == "~/inertia":
-            self._current["i"] = tuple(msg.data)
-        elif name == "~/energy":
-            self._current["e"] = tuple(msg.data)
-        elif name == "~/events":
-            self._events.append((t, json.loads(msg.data)))
-        elif name == "/clock" and len(self._current) == 4:
-            for key in ("q", "m", "i", "e"):
-                self._rows[key].append(self._current[key])
-            self._rows["t"].append(t)
-            self._current = {}
-            if len(self._rows["t"]) >= self.flush_every:
-                self.flush()
+    def tick(self, sample: Any, messages: Any) -> None:
+        """One tick, from its numbers (the TelemetrySink interface; the messages are not read)."""
+        self._rows["t"].append(sample.t)
+        self._rows["q"].append(tuple(sample.quaternion))
+        self._rows["m"].append(tuple(sample.moments))
+        self._rows["i"].append(tuple(sample.inertia))
+        self._rows["e"].append(tuple(sample.energies))
+        if len(self._rows["t"]) >= self.flush_every:
+            self.flush()
+
+    def event(self, event: Any, message: Any, t: float) -> None:
+        """An event (the TelemetrySink interface)."""
+        self._events.append((t, event.as_dict()))
 
     def flush(self) -> None:
         """Send the buffered ticks (with enough history for the traces)."""
@@ -328,6 +320,7 @@ class RerunSink:
         self._events = []
 
     def close(self) -> None:
-        """Flush and end the recording."""
+        """Flush and end the recording (a saved .rrd gets its footer now, not at process exit)."""
         self.flush()
         self.rec.flush()
+        self.rec.disconnect()
