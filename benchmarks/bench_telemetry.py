@@ -25,7 +25,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from quasirigid_sim import SimParameters, simulate  # noqa: E402
 from quasirigid_sim.ros import messages  # noqa: E402
 from quasirigid_sim.telemetry.recording import TopicRecorder, write_trajectory  # noqa: E402
-from quasirigid_sim.telemetry.rerun_log import replay  # noqa: E402
+from quasirigid_sim.telemetry.replay import replay  # noqa: E402
 
 
 def writer_throughput(tmp: Path) -> None:

@@ -249,7 +249,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """``quasirigid-sim replay``."""
     import os
 
-    from .telemetry.rerun_log import replay
+    from .telemetry.replay import replay
 
     if not Path(args.mcap).is_file():
         raise ParameterError("mcap", args.mcap, "an existing MCAP file")

@@ -246,7 +246,7 @@ def recording(tmp_path_factory):
 
 
 def rerun_cli(*args, timeout=120):
-    from quasirigid_sim.telemetry.rerun_log import viewer_binary
+    from quasirigid_sim.telemetry.rerun_viewer import viewer_binary
 
     return subprocess.run([viewer_binary(), *map(str, args)], capture_output=True, text=True, timeout=timeout)
 

@@ -125,7 +125,7 @@ def test_rerun_sink_logs_ticks_and_events_from_the_samples(tmp_path):
     from test_telemetry import entity_columns, rerun_cli
 
     from quasirigid_sim.core.analysis import Event, EventKind
-    from quasirigid_sim.telemetry.rerun_log import RerunSink
+    from quasirigid_sim.telemetry.rerun_sink import RerunSink
 
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     rrd = tmp_path / "live.rrd"

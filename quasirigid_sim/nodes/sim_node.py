@@ -126,7 +126,7 @@ class SimNode(Node):
 
     def _open_sinks(self) -> None:
         # every output is checked before any is opened: a refused start leaves existing files alone
-        from ..telemetry.rerun_log import parse_rerun_spec
+        from ..telemetry.rerun_sink import parse_rerun_spec
 
         kind, target = parse_rerun_spec(str(self._values["rerun"]))
         overwrite = bool(self._values["overwrite"])
@@ -143,7 +143,7 @@ class SimNode(Node):
                                             params=self.params))
             self.get_logger().info(f"recording every published message to {path}")
         if kind != "off":
-            from ..telemetry.rerun_log import RerunSink
+            from ..telemetry.rerun_sink import RerunSink
 
             s = self.params.angular_momentum
             self.sinks.append(RerunSink(str(self._values["rerun"]), self.params.mass,

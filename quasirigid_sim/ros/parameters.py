@@ -17,6 +17,7 @@ When a value takes effect (also in each descriptor's text):
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from typing import Any
 
@@ -25,7 +26,16 @@ from rclpy.parameter import Parameter
 
 from ..core.parameters import EXACT_SOURCE_ROTVEC, ParameterError, SimParameters
 
-RUNTIME, RESET, READ_ONLY = "runtime", "reset", "read-only"
+
+class Applies(str, enum.Enum):
+    """When a new value of a parameter takes effect (module docstring)."""
+
+    RUNTIME = "runtime"
+    RESET = "reset"
+    READ_ONLY = "read-only"
+
+
+RUNTIME, RESET, READ_ONLY = Applies.RUNTIME, Applies.RESET, Applies.READ_ONLY
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,7 +45,7 @@ class NodeParameter:
     name: str
     default: Any                    # None: declared but not set
     kind: str                       # "double", "double[3]", "string", "bool"
-    applies: str                    # RUNTIME, RESET or READ_ONLY
+    applies: Applies
     description: str
     low: float | None = None
     high: float | None = None
@@ -47,7 +57,7 @@ class NodeParameter:
         Numbers are dynamically typed so that a wrong type reaches the node's
         own check, whose reason names the parameter and its range.
         """
-        text = f"{self.description} [{self.kind}; takes effect: {self.applies}]"
+        text = f"{self.description} [{self.kind}; takes effect: {self.applies.value}]"
         d = ParameterDescriptor(name=self.name, description=text,
                                 read_only=self.applies == READ_ONLY,
                                 dynamic_typing=self.kind not in ("string", "bool"))

@@ -14,7 +14,8 @@ import subprocess
 import time
 from pathlib import Path
 
-from .rerun_log import TIMELINE, _disable_analytics, viewer_binary
+from .rerun_layout import TIMELINE
+from .rerun_viewer import disable_analytics, viewer_binary
 
 
 def _free_port() -> int:
@@ -28,7 +29,7 @@ def screenshots(rrd: Path, times: list[float], outputs: list[Path], window_size:
     """Save one PNG per time in ``times`` (simulation seconds) of ``rrd``."""
     from rerun.experimental import ViewerClient
 
-    _disable_analytics()
+    disable_analytics()
     port = _free_port()
     env = {**os.environ, "WGPU_BACKEND": os.environ.get("WGPU_BACKEND", "vulkan")}
     viewer = subprocess.Popen([viewer_binary(), "--bind", "127.0.0.1", "--port", str(port), "--headless",

@@ -1,11 +1,7 @@
-"""rerun entities and blueprint of a run: the tumbling body and the curves of Fig. 2.
+"""What a run looks like in rerun: entities, their layout and the blueprint.
 
-One layout for both uses:
-
-* :func:`replay` turns an MCAP recording into a rerun recording (``.rrd``,
-  or a local viewer on 127.0.0.1);
-* :class:`RerunSink` logs the same entities live from ``sim_node``
-  (parameter ``rerun`` = ``save:PATH`` | ``connect:ADDRESS``).
+The same layout for a replay (:mod:`.replay`) and for live logging from
+sim_node (:mod:`.rerun_sink`).
 
 Entities (timeline ``sim_time``, simulation seconds):
 
@@ -22,17 +18,12 @@ Entities (timeline ``sim_time``, simulation seconds):
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..core.parameters import box_sides_of_moments
-from .mcap_read import McapScan, RunData, read_run
+from .mcap_read import RunData
 
 APP_ID = "quasirigid_sim"
 TIMELINE = "sim_time"
@@ -42,16 +33,9 @@ S_COLOUR = (255, 200, 0)
 TRACE_SPAN = 12.0
 TRACE_POINTS = 240
 TRACE_ALPHAS = (50, 120, 255)
-#: ticks the live sink keeps for the traces (12 time units at 100 Hz and rtf ≥ 1.25)
-TRACE_HISTORY = 960
-DEFAULT_GRPC = "rerun+http://127.0.0.1:9876/proxy"
 #: the box is drawn at this fraction of its size (sides a_α = √(12 M_α/m))
 BOX_SCALE = 0.3
 
-
-def _disable_analytics() -> None:
-    os.environ.setdefault("RERUN_ANALYTICS", "0")
-    os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 
 
 def blueprint() -> Any:
@@ -184,143 +168,3 @@ def _event_text(event: dict) -> str:
     if kind == "blow_up":
         return f"blow-up at t = {when:.3f}: {event.get('reason', '')}"
     return f"{kind} at t = {when:.2f}"
-
-
-def viewer_binary() -> str:
-    """The real rerun viewer binary (not the venv wrapper, which spawns a child)."""
-    try:
-        import rerun_cli
-
-        candidate = Path(rerun_cli.__file__).parent / "rerun"
-        if candidate.is_file():
-            return str(candidate)
-    except ImportError:
-        pass
-    found = shutil.which("rerun")
-    if not found:
-        raise FileNotFoundError("rerun viewer binary not found (pip install rerun-sdk)")
-    return found
-
-
-def spawn_viewer(port: int = 9876) -> subprocess.Popen:
-    """A local viewer bound to 127.0.0.1 only (rr.spawn would listen on every interface)."""
-    _disable_analytics()
-    proc = subprocess.Popen([viewer_binary(), "--bind", "127.0.0.1", "--port", str(port)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(1.0)
-    return proc
-
-
-def new_recording(rrd: Path | None = None, connect: str | None = None) -> Any:
-    """A rerun recording stream with the blueprint, saving and/or connecting."""
-    _disable_analytics()
-    import rerun as rr
-
-    rec = rr.RecordingStream(APP_ID)
-    if rrd is not None:
-        rec.save(str(rrd), default_blueprint=blueprint())
-    elif connect is not None:
-        rec.connect_grpc(connect, default_blueprint=blueprint())
-    return rec
-
-
-def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: float | None = None,
-           overwrite: bool = False) -> tuple[Path | None, McapScan]:
-    """MCAP → rerun: write ``rrd`` (default next to the MCAP) and/or show it in a local viewer.
-
-    Reads a file cut short by a crash up to its last complete record; the scan says how much.
-    """
-    from ..core.outputs import check_output
-
-    target = None if spawn and rrd is None else (rrd or mcap.with_suffix(".rrd"))
-    if target is not None:
-        check_output("rrd", target, overwrite)
-    data, scan = read_run(mcap)
-    if until is not None:
-        data = data.select(data.t <= until, [e for e in data.events if e[0] <= until])
-    if spawn:
-        spawn_viewer()
-    recs = []
-    if target is not None:
-        recs.append(new_recording(rrd=target))
-    if spawn:
-        recs.append(new_recording(connect=DEFAULT_GRPC))
-    dt = float(np.median(np.diff(data.t))) if len(data.t) > 1 else 1.0
-    for rec in recs:
-        send_run(rec, data, trace_every=max(1, round(0.1 / dt)))
-        rec.flush()
-        rec.disconnect()   # the .rrd is complete when replay returns, not only at process exit
-    return target, scan
-
-
-RERUN_SPECS = "off | save:PATH.rrd | connect:ADDRESS"
-
-
-def parse_rerun_spec(spec: str) -> tuple[str, str]:
-    """(``off``|``save``|``connect``, path or address) of the ``rerun`` parameter; ParameterError if bad."""
-    from ..core.parameters import ParameterError
-
-    kind, _, arg = spec.partition(":")
-    if spec in ("", "off"):
-        return "off", ""
-    if kind == "save" and arg:
-        return "save", arg
-    if kind == "connect":
-        return "connect", arg or DEFAULT_GRPC
-    raise ParameterError("rerun", spec, RERUN_SPECS)
-
-
-class RerunSink:
-    """Live rerun logging from sim_node: buffers ticks, sends them as columns."""
-
-    def __init__(self, spec: str, mass: float, s_hat: np.ndarray, flush_every: int = 10) -> None:
-        kind, arg = parse_rerun_spec(spec)
-        self.rec = new_recording(rrd=Path(arg)) if kind == "save" else new_recording(connect=arg)
-        self.mass = mass
-        self.s_hat = s_hat
-        self.flush_every = flush_every
-        self._rows: dict[str, list] = {"t": [], "q": [], "m": [], "i": [], "e": []}
-        self._history: list[tuple] = []
-        self._static_sent = False
-        self._events: list[tuple[float, dict]] = []
-
-    def tick(self, sample: Any, messages: Any) -> None:
-        """One tick, from its numbers (the TelemetrySink interface; the messages are not read)."""
-        self._rows["t"].append(sample.t)
-        self._rows["q"].append(tuple(sample.quaternion))
-        self._rows["m"].append(tuple(sample.moments))
-        self._rows["i"].append(tuple(sample.inertia))
-        self._rows["e"].append(tuple(sample.energies))
-        if len(self._rows["t"]) >= self.flush_every:
-            self.flush()
-
-    def event(self, event: Any, message: Any, t: float) -> None:
-        """An event (the TelemetrySink interface)."""
-        self._events.append((t, event.as_dict()))
-
-    def flush(self) -> None:
-        """Send the buffered ticks (with enough history for the traces)."""
-        rows = self._rows
-        if not rows["t"] and not self._events:
-            return
-        history = self._history
-        t = np.array([h[0] for h in history] + rows["t"])
-        q = np.array([h[1] for h in history] + rows["q"]).reshape(-1, 4)
-        new = len(rows["t"])
-        data = RunData(t, q, np.array([h[2] for h in history] + rows["m"]).reshape(-1, 3),
-                       np.array([h[3] for h in history] + rows["i"]).reshape(-1, 3),
-                       np.array([h[4] for h in history] + rows["e"]).reshape(-1, 5),
-                       self.s_hat, self.mass, self._events)
-        # ticks kept only to draw the traces of the next rows
-        self._history = (history + list(zip(rows["t"], rows["q"], rows["m"], rows["i"], rows["e"],
-                                            strict=True)))[-TRACE_HISTORY:]
-        send_run(self.rec, data, static=not self._static_sent, log_from=len(t) - new)
-        self._static_sent = True
-        self._rows = {k: [] for k in rows}
-        self._events = []
-
-    def close(self) -> None:
-        """Flush and end the recording (a saved .rrd gets its footer now, not at process exit)."""
-        self.flush()
-        self.rec.flush()
-        self.rec.disconnect()

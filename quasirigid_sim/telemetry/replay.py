@@ -1,0 +1,40 @@
+"""MCAP recording → rerun recording (``quasirigid-sim replay``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .mcap_read import McapScan, read_run
+from .rerun_layout import send_run
+from .rerun_viewer import DEFAULT_GRPC, new_recording, spawn_viewer
+
+
+def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: float | None = None,
+           overwrite: bool = False) -> tuple[Path | None, McapScan]:
+    """MCAP → rerun: write ``rrd`` (default next to the MCAP) and/or show it in a local viewer.
+
+    Reads a file cut short by a crash up to its last complete record; the scan says how much.
+    """
+    from ..core.outputs import check_output
+
+    target = None if spawn and rrd is None else (rrd or mcap.with_suffix(".rrd"))
+    if target is not None:
+        check_output("rrd", target, overwrite)
+    data, scan = read_run(mcap)
+    if until is not None:
+        data = data.select(data.t <= until, [e for e in data.events if e[0] <= until])
+    if spawn:
+        spawn_viewer()
+    recs = []
+    if target is not None:
+        recs.append(new_recording(rrd=target))
+    if spawn:
+        recs.append(new_recording(connect=DEFAULT_GRPC))
+    dt = float(np.median(np.diff(data.t))) if len(data.t) > 1 else 1.0
+    for rec in recs:
+        send_run(rec, data, trace_every=max(1, round(0.1 / dt)))
+        rec.flush()
+        rec.disconnect()   # the .rrd is complete when replay returns, not only at process exit
+    return target, scan
