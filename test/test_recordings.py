@@ -163,3 +163,13 @@ def test_recordings_carry_rosbag2s_metadata_record_and_recover_adds_it(tmp_path)
     scan = recover(cut, recovered)
     info2, stats2, _ = _bag_info(recovered)
     assert info2["message_count"] == stats2.message_count == scan.messages > 0
+
+
+def test_replay_spawn_without_a_display_is_refused_before_anything_starts(tmp_path, capsys, monkeypatch):
+    path = tmp_path / "ok.mcap"
+    _record_two_runs(path, SimParameters(initial_rotvec=np.array(TILT)), ticks=(20,))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["replay", str(path), "--spawn"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "'spawn'" in err and "display" in err
