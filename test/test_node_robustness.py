@@ -102,7 +102,8 @@ def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(prob
     c.wait_matched()
     rng = random.Random(20261214)
     answered = rejected = 0
-    start_wall, start_ticks = time.monotonic(), c.count("/clock")
+    # ticks counted on ~/orientation (keep-last 10): /clock is keep-last 1 and a busy probe misses some
+    start_wall, start_ticks = time.monotonic(), c.count(NS + "orientation")
     for param in _fuzz_values(rng):
         results = set_parameters(probe, {param.name: param})
         assert len(results) == 1
@@ -115,7 +116,7 @@ def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(prob
             assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
     elapsed = time.monotonic() - start_wall
     assert answered >= 250 and rejected >= 100 and node.alive()
-    ticks = c.count("/clock") - start_ticks
+    ticks = c.count(NS + "orientation") - start_ticks
     # d = 100 or γ ≈ 100 (inside their ranges) make the equations stiff and ticks slow: allowed,
     # but never silently, and never a stall
     assert ticks >= 10.0 * elapsed, (ticks, elapsed)
@@ -126,9 +127,9 @@ def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(prob
         "d": 0.1, "gamma": 0.05, "sigma": 0.1, "real_time_factor": 5.0, "d_axes": [], "gamma_axes": [],
         "sigma_axes": []}))
     assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
-    before, t0 = c.count("/clock"), time.monotonic()
+    before, t0 = c.count(NS + "orientation"), time.monotonic()
     c.spin_for(2.0)
-    assert c.count("/clock") - before >= 0.6 * 100.0 * (time.monotonic() - t0)
+    assert c.count(NS + "orientation") - before >= 0.6 * 100.0 * (time.monotonic() - t0)
     for name, items in c.messages.items():
         assert all(all_finite(m) for _, m in items), name
     q = [m for _, m in c.messages[NS + "orientation"]]

@@ -401,3 +401,29 @@ def test_sigkill_mid_recording_then_replay_and_recover_lose_at_most_half_a_secon
     subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
     # chunks are closed every 0.5 s of wall time; at real_time_factor 1 that is 0.5 s of simulation time
     _recover_and_read_back(killed, tmp_path, last_seen, max_loss=0.5 + 0.1)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("attempt", [1, 2, 3])
+def test_recorder_sigint_under_load_leaves_every_chunk_whole(probe, start_node, tmp_path, attempt):
+    # SIGINT used to raise KeyboardInterrupt anywhere in recorder_node's main thread, which is the one
+    # writing: a chunk torn mid-message, a file whose chunks fail to decode (seen once under load)
+    from mcap.reader import make_reader
+    from ros_support import spin_until
+    from rosgraph_msgs.msg import Clock
+
+    rec = tmp_path / "rec.mcap"
+    node = start_node({"real_time_factor": 20.0, "publish_rate": 400.0})
+    recorder = start_node({"output": str(rec)}, executable="recorder_node")
+    got = []
+    probe.create_subscription(Clock, "/clock", got.append, 10)
+    assert spin_until(probe, lambda: recorder.log().count("recording /") >= len(TYPES), 20.0,
+                      probe.executor_for_test), recorder.log()
+    start = len(got)
+    assert spin_until(probe, lambda: len(got) > start + 200 + 97 * attempt, 30.0, probe.executor_for_test)
+    assert recorder.stop() == 0, recorder.log()
+    node.stop()
+    with open(rec, "rb") as fh:
+        reader = make_reader(fh)
+        count = sum(1 for _ in reader.iter_messages())
+        assert count == reader.get_summary().statistics.message_count > 500
