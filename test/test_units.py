@@ -139,6 +139,7 @@ def test_rerun_sink_logs_ticks_and_events_from_the_samples(tmp_path):
     flip = Event(EventKind.FLIP, 1.2, direction=1)
     sink.event(flip, messages.event_message(flip), 1.2)
     sink.close()
+    sink.rec.disconnect()   # what sim_node's exit does (this process goes on)
     assert rerun_cli("rrd", "verify", rrd).returncode == 0
     columns = entity_columns(rrd)
     assert {"/world/body", "/plots/energy/K_rot", "/events"} <= set(columns)

@@ -310,9 +310,15 @@ class SimNode(Node):
             self._timer.cancel()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
-        for sink in self.sinks:
-            sink.close()
-        self.sinks.clear()
+        # a tick holds the lock: never close a sink in the middle of one (bounded, never a hang)
+        locked = self._lock.acquire(timeout=5.0)
+        try:
+            for sink in self.sinks:
+                sink.close()
+            self.sinks.clear()
+        finally:
+            if locked:
+                self._lock.release()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -22,11 +22,11 @@ def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None 
     rclpy's global one is collected at exit and then prints a traceback from
     its guard condition.
     """
-    # rclpy's SIGINT handler shuts the context down and then calls the previous Python handler;
-    # Python's default one raises KeyboardInterrupt at any bytecode of the main thread, which can
-    # tear a write in half (recorder_node writes in its subscription callbacks). A no-op instead:
-    # the executor then stops between callbacks, with every write whole.
-    signal.signal(signal.SIGINT, lambda signum, frame: None)
+    # Python's default SIGINT handler raises KeyboardInterrupt at any bytecode of the main thread,
+    # which can tear a write in half (recorder_node writes in its subscription callbacks). This one
+    # shuts the context down instead (as rclpy's own handler does, whichever runs first): the
+    # executor then stops between callbacks, with every write whole.
+    signal.signal(signal.SIGINT, lambda signum, frame: rclpy.try_shutdown())
     try:
         rclpy.init(args=args)
     except Exception as err:   # rcl's own argument parsing: a bad --params-file, a bad --ros-args

@@ -82,7 +82,10 @@ class RerunSink:
         self._events = []
 
     def close(self) -> None:
-        """Flush and end the recording (a saved .rrd gets its footer now, not at process exit)."""
+        """Flush the buffered ticks to the stream (the node's exit then finishes the .rrd).
+
+        Not ``disconnect()`` here: under load it was seen to keep sim_node from exiting (once,
+        cause not found), while a flush and the process exit have always completed the file.
+        """
         self.flush()
         self.rec.flush()
-        self.rec.disconnect()
