@@ -40,7 +40,8 @@ def test_per_axis_form_overrides_isotropic():
 @pytest.mark.parametrize("values, name, fragment", [
     ({"d": -0.1}, "d", "≥ 0"),
     ({"gamma": float("nan")}, "gamma", "finite"),
-    ({"sigma": 0.0}, "sigma", "> 0"),
+    ({"sigma": 0.0}, "sigma", "≥ 1e-9"),
+    ({"sigma": 0.99e-9}, "sigma", "≥ 1e-9"),
     ({"sigma_axes": [0.1, 0.1]}, "sigma_axes", "3 such numbers"),
     ({"d": True}, "d", "finite number"),
     ({"d": "0.1"}, "d", "finite number"),

@@ -32,6 +32,12 @@ PRESET_TILT = 0.01
 EXACT_SOURCE_ROTVEC = (math.pi / 2, 0.0, 0.0)
 #: allowed |S|: the integrator works with S² and energies ∝ |S|², which must not under- or overflow
 S_NORM_RANGE = (1e-100, 1e100)
+#: allowed rtol: below 1e-14 the error test asks for less than round-off; above 1e-3 flips are not resolved
+RTOL_RANGE = (1e-14, 1e-3)
+#: allowed atol: below ~1e-20 the error scale of a component that starts at 0 is sub-round-off: no step passes
+ATOL_RANGE = (1e-20, 1e-3)
+#: smallest Σ_α: the shape oscillates at ~√(M^rest/Σ), so steps shrink like √Σ (1e-9 still runs, tested)
+SIGMA_MIN = 1e-9
 
 
 class ParameterError(ValueError):
@@ -44,7 +50,21 @@ class ParameterError(ValueError):
         super().__init__(f"parameter '{name}' = {value!r} is invalid: allowed {allowed}")
 
 
-def _as_float(name: str, value: Any, allowed: str) -> float:
+def number_text(x: float) -> str:
+    """A bound as people write it: powers of ten as ``1e-3``, others as ``%g``."""
+    exponent = math.log10(x) if x > 0 else math.nan
+    if math.isfinite(exponent) and exponent == round(exponent) and abs(exponent) >= 3:
+        return f"1e{int(round(exponent))}"
+    return f"{x:g}"
+
+
+def range_text(low: float, high: float) -> str:
+    """``[low, high]`` as in every error message and help text."""
+    return f"[{number_text(low)}, {number_text(high)}]"
+
+
+def finite_number(name: str, value: Any, allowed: str) -> float:
+    """``value`` as a float if it is a finite real number (not a bool), else ParameterError naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ParameterError(name, value, allowed)
     x = float(value)
@@ -58,15 +78,15 @@ def axis_values(name: str, value: Any, *, minimum: float, strict: bool) -> np.nd
 
     ``strict`` makes ``minimum`` exclusive.
     """
-    bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+    bound = f"> {number_text(minimum)}" if strict else f"≥ {number_text(minimum)}"
     allowed = f"a finite number {bound}, or 3 such numbers (one per principal axis)"
     if isinstance(value, (list, tuple, np.ndarray)):
         items = list(np.asarray(value, dtype=object).ravel()) if isinstance(value, np.ndarray) else list(value)
         if len(items) != 3:
             raise ParameterError(name, value, allowed)
-        out = np.array([_as_float(name, v, allowed) for v in items])
+        out = np.array([finite_number(name, v, allowed) for v in items])
     else:
-        out = np.full(3, _as_float(name, value, allowed))
+        out = np.full(3, finite_number(name, value, allowed))
     if np.any(out <= minimum) if strict else np.any(out < minimum):
         raise ParameterError(name, value, allowed)
     return out
@@ -77,7 +97,7 @@ def vector3(name: str, value: Any, *, nonzero: bool = False) -> np.ndarray:
     allowed = "3 finite numbers" + (", not all zero" if nonzero else "")
     if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3:
         raise ParameterError(name, value, allowed)
-    out = np.array([_as_float(name, v, allowed) for v in value])
+    out = np.array([finite_number(name, v, allowed) for v in value])
     if nonzero and not np.any(out):
         raise ParameterError(name, value, allowed)
     return out
@@ -95,7 +115,7 @@ def mass_of_box(moments: Any, sides: Any) -> float:
 
 def rest_moments_of_box(sides: Any, mass: Any) -> np.ndarray:
     """Central moments M_α = m a_α² / 12 of a homogeneous box with sides a_α."""
-    mass_value = _as_float("mass", mass, "a finite number > 0")
+    mass_value = finite_number("mass", mass, "a finite number > 0")
     if mass_value <= 0:
         raise ParameterError("mass", mass, "a finite number > 0")
     if not isinstance(sides, (list, tuple, np.ndarray)):
@@ -229,8 +249,9 @@ def _is_empty(value: Any) -> bool:
 
 
 def _checked_axes(report_name: str, key: str, value: Any) -> np.ndarray:
-    strict = key == "sigma"
-    return axis_values(report_name, value, minimum=0.0, strict=strict)
+    if key == "sigma":
+        return axis_values(report_name, value, minimum=SIGMA_MIN, strict=False)
+    return axis_values(report_name, value, minimum=0.0, strict=False)
 
 
 def validate(p: SimParameters) -> None:
@@ -248,7 +269,7 @@ def validate(p: SimParameters) -> None:
             "3 finite numbers > 0 (eigenvalues of the gyration tensor of a body)",
         )
     setter(p, "rest_moments", rest)
-    mass = _as_float("mass", p.mass, "a finite number > 0")
+    mass = finite_number("mass", p.mass, "a finite number > 0")
     if mass <= 0:
         raise ParameterError("mass", p.mass, "a finite number > 0")
     setter(p, "mass", mass)
@@ -257,7 +278,8 @@ def validate(p: SimParameters) -> None:
     s_norm = math.sqrt(sum(float(v) ** 2 for v in s))
     if not S_NORM_RANGE[0] <= s_norm <= S_NORM_RANGE[1]:
         raise ParameterError("angular_momentum", p.angular_momentum,
-                             f"3 finite numbers with {S_NORM_RANGE[0]:g} ≤ |S| ≤ {S_NORM_RANGE[1]:g}")
+                             f"3 finite numbers with {number_text(S_NORM_RANGE[0])} ≤ |S| ≤ "
+                             f"{number_text(S_NORM_RANGE[1])}")
     setter(p, "angular_momentum", s)
     setter(p, "initial_rotvec", vector3("initial_rotvec", p.initial_rotvec))
     if p.initial_moments is not None:
@@ -268,12 +290,9 @@ def validate(p: SimParameters) -> None:
     if p.initial_dilational_momentum is not None:
         setter(p, "initial_dilational_momentum",
                vector3("initial_dilational_momentum", p.initial_dilational_momentum))
-    rtol = _as_float("rtol", p.rtol, "a finite number in [1e-14, 1e-3]")
-    if not 1e-14 <= rtol <= 1e-3:
-        raise ParameterError("rtol", p.rtol, "a finite number in [1e-14, 1e-3]")
-    setter(p, "rtol", rtol)
-    # below ~1e-20 the error scale of a component that starts at 0 is sub-round-off: no step passes
-    atol = _as_float("atol", p.atol, "a finite number in [1e-20, 1e-3]")
-    if not 1e-20 <= atol <= 1e-3:
-        raise ParameterError("atol", p.atol, "a finite number in [1e-20, 1e-3]")
-    setter(p, "atol", atol)
+    for name, (low, high) in (("rtol", RTOL_RANGE), ("atol", ATOL_RANGE)):
+        allowed = f"a finite number in {range_text(low, high)}"
+        value = finite_number(name, getattr(p, name), allowed)
+        if not low <= value <= high:
+            raise ParameterError(name, getattr(p, name), allowed)
+        setter(p, name, value)
