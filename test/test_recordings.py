@@ -25,7 +25,7 @@ def _record_two_runs(path, params: SimParameters, ticks=(150, 80)) -> None:
     for run, n in enumerate(ticks):
         integ = Integrator(params)
         if run:
-            recorder.write("~/events", messages.event_message(Event(EventKind.RESET, 0.0)), 0.0)
+            recorder.write(messages.EVENTS.name, messages.event_message(Event(EventKind.RESET, 0.0)), 0.0)
         for k in range(n):
             if k:
                 integ.advance(0.01 * k)
@@ -44,8 +44,8 @@ def test_runs_across_a_reset_stay_apart_and_follow_each_other(tmp_path):
     assert np.all(np.diff(data.t) > 0)
     assert data.t[150] == pytest.approx(data.t[149] + 0.01)   # the second run starts where the first ended
     np.testing.assert_allclose(data.quaternion[150], data.quaternion[0])   # from the initial state again
-    resets = [(t, e) for t, e in data.events if e["event"] == "reset"]
-    assert len(resets) == 1 and resets[0][0] == pytest.approx(data.t[150]) and resets[0][1]["run"] == 1
+    resets = [e for e in data.events if e.event.kind == EventKind.RESET]
+    assert len(resets) == 1 and resets[0].t == pytest.approx(data.t[150]) and resets[0].run == 1
     assert data.mass == 2.0 and np.allclose(data.s_hat, [0, 1, 0])   # from the parameters metadata
 
 

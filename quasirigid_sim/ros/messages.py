@@ -19,7 +19,7 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..core.analysis import Event
+from ..core.analysis import Event, EventKind
 from ..core.parameters import box_sides_of_moments
 from ..core.trajectory import Trajectory
 
@@ -52,24 +52,27 @@ class Topic:
         return f"{module}/msg/{self.msg_type.__name__}"
 
 
-#: what each carries: the README's topic table
-TOPICS = (
-    Topic("~/orientation", Quaternion, TELEMETRY_QOS),
-    Topic("~/pose", PoseStamped, TELEMETRY_QOS),
-    Topic("~/principal_moments", Float64MultiArray, TELEMETRY_QOS),
-    Topic("~/inertia", Float64MultiArray, TELEMETRY_QOS),
-    Topic("~/energy", Float64MultiArray, TELEMETRY_QOS),
-    Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS),
-    Topic("~/imu", Imu, TELEMETRY_QOS),
-    Topic("~/markers", MarkerArray, TELEMETRY_QOS),
-    Topic("~/events", String, EVENTS_QOS),
-    Topic("/clock", Clock, CLOCK_QOS),
-)
+# what each carries: the README's topic table
+ORIENTATION = Topic("~/orientation", Quaternion, TELEMETRY_QOS)
+POSE = Topic("~/pose", PoseStamped, TELEMETRY_QOS)
+PRINCIPAL_MOMENTS = Topic("~/principal_moments", Float64MultiArray, TELEMETRY_QOS)
+INERTIA = Topic("~/inertia", Float64MultiArray, TELEMETRY_QOS)
+ENERGY = Topic("~/energy", Float64MultiArray, TELEMETRY_QOS)
+ANGULAR_VELOCITY = Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS)
+IMU = Topic("~/imu", Imu, TELEMETRY_QOS)
+MARKERS = Topic("~/markers", MarkerArray, TELEMETRY_QOS)
+EVENTS = Topic("~/events", String, EVENTS_QOS)
+CLOCK = Topic("/clock", Clock, CLOCK_QOS)
+#: every topic the node publishes, in the README's order
+TOPICS = (ORIENTATION, POSE, PRINCIPAL_MOMENTS, INERTIA, ENERGY, ANGULAR_VELOCITY, IMU, MARKERS, EVENTS, CLOCK)
 
 #: markers are for eyes: at most this many per second — of wall time from sim_node, of
 #: simulation time in offline recordings (which have no wall clock)
 MARKER_RATE = 25.0
-ENERGY_LABELS = ("K_rot", "K_dil", "V_el", "E_mech", "E_dissipated")
+#: the ~/energy array in order: each column's label and the Trajectory attribute it holds
+ENERGY_COLUMNS = (("K_rot", "rotational_energy"), ("K_dil", "dilational_energy"), ("V_el", "elastic_energy"),
+                  ("E_mech", "mechanical_energy"), ("E_dissipated", "dissipated_energy"))
+ENERGY_LABELS = tuple(label for label, _ in ENERGY_COLUMNS)
 MOMENT_LABELS = ("M1", "M2", "M3")
 INERTIA_LABELS = ("I1", "I2", "I3")
 AXIS_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.75, 0.1, 1.0), (0.15, 0.35, 0.95, 1.0))
@@ -129,9 +132,7 @@ class Sample:
             quaternion=traj.quaternion[i],
             moments=traj.moments[i],
             inertia=traj.inertia[i],
-            energies=np.array([traj.rotational_energy[i], traj.dilational_energy[i],
-                               traj.elastic_energy[i], traj.mechanical_energy[i],
-                               traj.dissipated_energy[i]]),
+            energies=np.array([getattr(traj, attribute)[i] for _, attribute in ENERGY_COLUMNS]),
             angular_velocity=traj.angular_velocity[i],
             angular_velocity_body=traj.angular_velocity_body[i],
             principal_axes=traj.principal_axes[i],
@@ -171,11 +172,9 @@ class MessageBuilder:
         arrows = [_arrow(1 + a, (1.0, 0.0, 0.0), 1.5, AXIS_RGBA[a], frame_id) for a in range(3)]
         arrows.append(_arrow(4, (0.0, 0.0, 1.0), 2.0, (1.0, 0.8, 0.0, 1.0), frame_id))
         self.markers = MarkerArray(markers=[box, *arrows])
-        self.arrays = {
-            "~/principal_moments": _labelled([0.0] * 3, MOMENT_LABELS, "principal_moments"),
-            "~/inertia": _labelled([0.0] * 3, INERTIA_LABELS, "inertia"),
-            "~/energy": _labelled([0.0] * 5, ENERGY_LABELS, "energy"),
-        }
+        self.arrays = {topic.name: _labelled([0.0] * len(labels), labels, topic.name.removeprefix("~/"))
+                       for topic, labels in ((PRINCIPAL_MOMENTS, MOMENT_LABELS), (INERTIA, INERTIA_LABELS),
+                                             (ENERGY, ENERGY_LABELS))}
 
     def build(self, sample: Sample, with_markers: bool = True) -> dict[str, object]:
         """The message of every telemetry topic (not events) for one sample."""
@@ -191,19 +190,19 @@ class MessageBuilder:
         self.imu.orientation = orientation
         gx, gy, gz = (float(v) for v in sample.angular_velocity_body)
         self.imu.angular_velocity = Vector3(x=gx, y=gy, z=gz)
-        for name, values in (("~/principal_moments", sample.moments), ("~/inertia", sample.inertia),
-                             ("~/energy", sample.energies)):
-            self.arrays[name].data = values.tolist()
+        for topic, values in ((PRINCIPAL_MOMENTS, sample.moments), (INERTIA, sample.inertia),
+                              (ENERGY, sample.energies)):
+            self.arrays[topic.name].data = values.tolist()
         out = {
-            "~/orientation": orientation,
-            "~/pose": self.pose,
+            ORIENTATION.name: orientation,
+            POSE.name: self.pose,
             **self.arrays,
-            "~/angular_velocity": self.omega,
-            "~/imu": self.imu,
-            "/clock": Clock(clock=now),
+            ANGULAR_VELOCITY.name: self.omega,
+            IMU.name: self.imu,
+            CLOCK.name: Clock(clock=now),
         }
         if with_markers:
-            out["~/markers"] = self._update_markers(sample, now, orientation)
+            out[MARKERS.name] = self._update_markers(sample, now, orientation)
         return out
 
     def _update_markers(self, sample: Sample, now: Time, orientation: Quaternion) -> MarkerArray:
@@ -223,3 +222,22 @@ class MessageBuilder:
 def event_message(event: Event) -> String:
     """``~/events`` message: one JSON object."""
     return String(data=json.dumps(event.as_dict()))
+
+
+def event_from_message(message: String) -> Event:
+    """The event of an ``~/events`` message (the inverse of :func:`event_message`).
+
+    ValueError (KeyError, JSONDecodeError) if it is not one of ours.
+    """
+    fields = json.loads(message.data)
+    kind = EventKind(fields["event"])
+    direction = {"+": 1, "-": -1}[fields["direction"]] if kind == EventKind.FLIP else 0
+    return Event(kind, float(fields["time"]), direction=direction, reason=str(fields.get("reason", "")))
+
+
+def event_text(event: Event) -> str:
+    """An event for people (the node's log, rerun's text log), in the words of ``~/events``."""
+    text = f"{event.kind.value} at t = {event.t:.3f}"
+    if event.kind == EventKind.FLIP:
+        text = f"{event.kind.value} of e2 ({'+' if event.direction > 0 else '-'}) at t = {event.t:.3f}"
+    return f"{text}: {event.reason}" if event.reason else text

@@ -11,7 +11,6 @@ missing), as ``mcap recover`` / ``ros2 bag reindex`` would.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,46 +18,17 @@ from typing import Any
 
 import numpy as np
 
+from ..core.analysis import EventKind
 from ..core.parameters import ParameterError, mass_of_box
+from ..ros import messages
+from .records import PARAMETERS_METADATA, BagTopic, RecordedEvent, RunData
 
-#: metadata record of the run's parameters, written by the node's and the CLI's recordings
-PARAMETERS_METADATA = "quasirigid_sim"
+#: the node's topics a run is read back from (relative names, from the topic table)
+READ_TOPICS = tuple(t.name for t in (messages.POSE, messages.PRINCIPAL_MOMENTS, messages.INERTIA,
+                                     messages.ENERGY, messages.EVENTS, messages.MARKERS))
+ARRAY_TOPICS = (messages.PRINCIPAL_MOMENTS.name, messages.INERTIA.name, messages.ENERGY.name)
+
 NOT_MCAP = "an MCAP file (ROS 2 profile, CDR messages)"
-
-
-@dataclasses.dataclass
-class RunData:
-    """What a recording holds, as arrays over its ticks (all runs, one after the other).
-
-    ``run_starts`` are the indexes of the ticks that begin a run (0, then one
-    per ``~/reset``); ``offsets`` the timeline offset each run is drawn at.
-    """
-
-    t: np.ndarray
-    quaternion: np.ndarray          # (n, 4) w, x, y, z
-    moments: np.ndarray             # (n, 3)
-    inertia: np.ndarray             # (n, 3)
-    energies: np.ndarray            # (n, 5) K_rot, K_dil, V_el, E_mech, E_dissipated
-    s_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
-    mass: float = 1.0
-    events: list[tuple[float, dict]] = dataclasses.field(default_factory=list)
-
-    def __len__(self) -> int:
-        return self.t.size
-
-    def select(self, rows: Any, events: list[tuple[float, dict]] | None = None) -> RunData:
-        """The ticks ``rows`` (a slice or mask), with ``events`` (default: all)."""
-        return dataclasses.replace(self, t=self.t[rows], quaternion=self.quaternion[rows],
-                                   moments=self.moments[rows], inertia=self.inertia[rows],
-                                   energies=self.energies[rows],
-                                   events=self.events if events is None else events)
-
-    @property
-    def principal_axes(self) -> np.ndarray:
-        """(n, 3 axes, 3 components): columns of Q."""
-        from ..core.equations import quaternion_to_matrix
-
-        return np.swapaxes(quaternion_to_matrix(self.quaternion), 1, 2)
 
 
 class McapScan:
@@ -151,40 +121,40 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
 
     from .cdr import read_float64_multiarray, read_pose_stamped
 
-    wanted = ("pose", "principal_moments", "inertia", "energy", "events", "markers")
-    series: dict[str, dict[tuple[int, int], Any]] = {k: {} for k in wanted}
-    events: list[tuple[int, int, dict]] = []
+    series: dict[str, dict[tuple[int, int], Any]] = {name: {} for name in READ_TOPICS}
+    events: list[tuple[int, int, Any]] = []
     marker_geometry = None
     run, last_pose, reset_pending = 0, None, False
     scan = McapScan(path)
     for schema, channel, message in scan.iter_messages():
-        kind = channel.topic.rsplit("/", 1)[-1]
-        if kind not in series or schema is None or channel.message_encoding != "cdr" \
+        name = "~/" + channel.topic.rsplit("/", 1)[-1]   # the relative name, whatever the namespace
+        if name not in series or schema is None or channel.message_encoding != "cdr" \
                 or schema.encoding != "ros2msg":
             continue   # foreign channels (JSON, schemaless, other types) are not ours
         try:
-            if kind == "pose":
+            if name == messages.POSE.name:
                 if reset_pending or (last_pose is not None and message.log_time < last_pose):
                     run += 1
                     reset_pending = False
                 last_pose = message.log_time
                 _, (_, _, _, qx, qy, qz, qw) = read_pose_stamped(message.data)
-                series["pose"][run, message.log_time] = (qw, qx, qy, qz)
-            elif kind in ("principal_moments", "inertia", "energy"):
-                series[kind][run, message.log_time] = read_float64_multiarray(message.data)
-            elif kind == "events":
-                event = json.loads(deserialize_message(message.data, message_class(schema.name)).data)
-                if event.get("event") == "reset":
+                series[name][run, message.log_time] = (qw, qx, qy, qz)
+            elif name in ARRAY_TOPICS:
+                series[name][run, message.log_time] = read_float64_multiarray(message.data)
+            elif name == messages.EVENTS.name:
+                event = messages.event_from_message(deserialize_message(message.data, message_class(schema.name)))
+                if event.kind == EventKind.RESET:
                     reset_pending = True
                 events.append((run + (1 if reset_pending else 0), message.log_time, event))
-            elif kind == "markers" and marker_geometry is None:
+            elif name == messages.MARKERS.name and marker_geometry is None:
                 msg = deserialize_message(message.data, message_class(schema.name))
                 if len(msg.markers) > 4:
                     marker_geometry = ((run, message.log_time), msg.markers[0].scale, msg.markers[4].points[1])
         except Exception:   # a message that does not decode as its type: skip it, keep the rest
             continue
-    keys = sorted(set(series["pose"]) & set(series["principal_moments"]) & set(series["inertia"])
-                  & set(series["energy"]))
+    pose, moments, inertia, energy = (series[t.name] for t in (messages.POSE, messages.PRINCIPAL_MOMENTS,
+                                                                messages.INERTIA, messages.ENERGY))
+    keys = sorted(set(pose) & set(moments) & set(inertia) & set(energy))
     if not keys:
         raise ParameterError("mcap", str(path), "a recording of sim_node's topics (pose, principal_moments, "
                              "inertia and energy at matching times); " + scan.salvage_text())
@@ -197,8 +167,8 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
         key, scale, tip = marker_geometry
         v = np.array([tip.x, tip.y, tip.z])
         s_hat = v / np.linalg.norm(v)
-        if key in series["principal_moments"]:
-            m = np.asarray(series["principal_moments"][key])
+        if key in moments:
+            m = np.asarray(moments[key])
             mass = mass_of_box(m, [scale.x, scale.y, scale.z])
     # runs one after the other on the timeline, each from the end of the previous one
     runs = np.array([k[0] for k in keys])
@@ -210,13 +180,14 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
         offset[int(r)] = start - st[0]
         start += st[-1] - st[0] + (st[1] - st[0] if st.size > 1 else 0.0)
     timeline = stamps + np.array([offset[int(r)] for r in runs])
-    placed = sorted((t * 1e-9 + offset.get(r, 0.0), {**e, "run": r}) for r, t, e in events)
+    placed = sorted((RecordedEvent(t * 1e-9 + offset.get(r, 0.0), e, r) for r, t, e in events),
+                    key=lambda e: (e.t, e.run))
     data = RunData(
         t=timeline,
-        quaternion=np.array([series["pose"][k] for k in keys]),
-        moments=np.array([series["principal_moments"][k] for k in keys]),
-        inertia=np.array([series["inertia"][k] for k in keys]),
-        energies=np.array([series["energy"][k] for k in keys]),
+        quaternion=np.array([pose[k] for k in keys]),
+        moments=np.array([moments[k] for k in keys]),
+        inertia=np.array([inertia[k] for k in keys]),
+        energies=np.array([energy[k] for k in keys]),
         s_hat=s_hat, mass=mass, events=placed,
     )
     return data, scan
@@ -233,7 +204,7 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
     from ..core.outputs import open_output
 
     scan = McapScan(source)
-    messages = list(scan.iter_messages())   # raises ParameterError for a file that is not MCAP
+    salvaged = list(scan.iter_messages())   # raises ParameterError for a file that is not MCAP
     with open_output("out", target, overwrite) as fh:
         writer = Writer(fh, compression=CompressionType.ZSTD)
         writer.start(profile=scan.header.profile, library=scan.header.library or "quasirigid_sim recover")
@@ -241,26 +212,26 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
         channel_ids = {
             cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
             for cid, c in scan.channels.items()}
-        for _, channel, message in messages:
+        for _, channel, message in salvaged:
             writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time,
                                message.sequence)
         for record in scan.metadata:
             writer.add_metadata(record.name, record.metadata)
         if scan.header.profile == "ros2" and not any(r.name == "rosbag2" for r in scan.metadata):
-            writer.add_metadata("rosbag2", {"serialized_metadata": _bag_metadata(scan, messages, Path(target))})
+            writer.add_metadata("rosbag2", {"serialized_metadata": _bag_metadata(scan, salvaged, Path(target))})
         writer.finish()
     return scan
 
 
-def _bag_metadata(scan: McapScan, messages: list, target: Path) -> str:
+def _bag_metadata(scan: McapScan, salvaged: list, target: Path) -> str:
     """rosbag2's metadata YAML for the salvaged messages (a killed writer never wrote it)."""
     from .mcap_writer import bag_metadata
 
     counts: dict[int, int] = {}
-    for _, channel, _ in messages:
+    for _, channel, _ in salvaged:
         counts[channel.id] = counts.get(channel.id, 0) + 1
-    times = [m.log_time for _, _, m in messages] or [0]
-    topics = [(c.topic, scan.schemas[c.schema_id].name if c.schema_id in scan.schemas else "",
-               c.metadata.get("offered_qos_profiles", ""), counts.get(cid, 0))
+    times = [m.log_time for _, _, m in salvaged] or [0]
+    topics = [BagTopic(c.topic, scan.schemas[c.schema_id].name if c.schema_id in scan.schemas else "",
+                       c.metadata.get("offered_qos_profiles", ""), counts.get(cid, 0))
               for cid, c in scan.channels.items()]
     return bag_metadata(target.name, topics, min(times), max(times))

@@ -24,6 +24,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 
 from ..core.outputs import open_output
+from .records import BagTopic
 from .schemas import schema_text
 
 #: rosbag2's "infinite" duration in offered_qos_profiles
@@ -61,14 +62,11 @@ def qos_yaml(profiles: list[QoSProfile]) -> str:
     return "\n".join(lines)
 
 
-def bag_metadata(file_name: str, topics: list[tuple[str, str, str, int]], start: int, end: int) -> str:
-    """rosbag2's BagMetadata YAML (version 9, as jazzy's mcap storage writes it).
-
-    ``topics``: (name, ``pkg/msg/Type``, offered QoS YAML, message count); times in ns.
-    """
+def bag_metadata(file_name: str, topics: list[BagTopic], start: int, end: int) -> str:
+    """rosbag2's BagMetadata YAML (version 9, as jazzy's mcap storage writes it); times in ns."""
     import yaml
 
-    count = sum(t[3] for t in topics)
+    count = sum(t.message_count for t in topics)
     info = {
         "version": BAG_METADATA_VERSION,
         "storage_identifier": "mcap",
@@ -76,10 +74,11 @@ def bag_metadata(file_name: str, topics: list[tuple[str, str, str, int]], start:
         "starting_time": {"nanoseconds_since_epoch": start},
         "message_count": count,
         "topics_with_message_count": [
-            {"topic_metadata": {"name": name, "type": type_name, "serialization_format": "cdr",
-                                "offered_qos_profiles": yaml.safe_load(qos) or [], "type_description_hash": ""},
-             "message_count": n}
-            for name, type_name, qos, n in topics],
+            {"topic_metadata": {"name": t.name, "type": t.type_name, "serialization_format": "cdr",
+                                "offered_qos_profiles": yaml.safe_load(t.offered_qos) or [],
+                                "type_description_hash": ""},
+             "message_count": t.message_count}
+            for t in topics],
         "compression_format": "",
         "compression_mode": "",
         "relative_file_paths": [file_name],
@@ -167,7 +166,8 @@ class McapWriter:
 
     def _bag_metadata(self) -> str:
         start, end = self._times or [0, 0]
-        topics = [(topic, type_name, qos, self._sequence[topic]) for topic, (type_name, qos) in self._topics.items()]
+        topics = [BagTopic(topic, type_name, qos, self._sequence[topic])
+                  for topic, (type_name, qos) in self._topics.items()]
         return bag_metadata(self.path.name, topics, start, end)
 
     def __enter__(self) -> McapWriter:

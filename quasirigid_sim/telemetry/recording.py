@@ -11,8 +11,8 @@ from ..core.analysis import Event
 from ..core.parameters import SimParameters
 from ..core.trajectory import Trajectory
 from ..ros import messages
-from .mcap_read import PARAMETERS_METADATA
 from .mcap_writer import McapWriter
+from .records import PARAMETERS_METADATA
 
 DEFAULT_NAMESPACE = "/quasirigid_sim"
 
@@ -46,7 +46,7 @@ class TopicRecorder:
 
     def event(self, event: Event, msg: Any, t: float) -> None:
         """An ``~/events`` message (the TelemetrySink interface)."""
-        self.write("~/events", msg, t)
+        self.write(messages.EVENTS.name, msg, t)
 
     def close(self) -> None:
         """Finish the file (summary and index)."""

@@ -24,7 +24,7 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
         check_output("rrd", target, overwrite)
     data, scan = read_run(mcap)
     if until is not None:
-        data = data.select(data.t <= until, [e for e in data.events if e[0] <= until])
+        data = data.select(data.t <= until, [e for e in data.events if e.t <= until])
     if spawn:
         spawn_viewer()
     recs = []

@@ -22,8 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from ..core.analysis import EventKind
 from ..core.parameters import box_sides_of_moments
-from .mcap_read import RunData
+from ..ros.messages import event_text
+from .records import RunData
 
 APP_ID = "quasirigid_sim"
 TIMELINE = "sim_time"
@@ -35,6 +37,8 @@ TRACE_POINTS = 240
 TRACE_ALPHAS = (50, 120, 255)
 #: the box is drawn at this fraction of its size (sides a_α = √(12 M_α/m))
 BOX_SCALE = 0.3
+#: the energies plotted (Fig. 2), by their ~/energy labels
+PLOTTED_ENERGIES = ("K_rot", "K_dil")
 
 
 
@@ -85,7 +89,7 @@ def _static(rec: Any, s_hat: np.ndarray) -> None:
         rr.log(f"world/axes/e{a + 1}", rr.Arrows3D.from_fields(colors=[colour], radii=0.025,
                                                                labels=[f"e{a + 1}"]),
                static=True, recording=rec)
-    for name, colour in (("K_rot", (230, 230, 230)), ("K_dil", (170, 80, 230))):
+    for name, colour in zip(PLOTTED_ENERGIES, ((230, 230, 230), (170, 80, 230)), strict=True):
         rr.log(f"plots/energy/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True, recording=rec)
     for group, label in (("moments", "M"), ("inertia", "I")):
         for a, colour in enumerate(AXIS_COLOURS):
@@ -146,25 +150,15 @@ def send_run(rec: Any, data: RunData, *, static: bool = True, trace_every: int =
                    static=True, recording=rec)
             rr.send_columns(path, indexes=[trace_times], columns=rr.LineStrips3D.columns(strips=strips),
                             recording=rec)
-    for k, name in ((0, "K_rot"), (1, "K_dil")):
+    for name in PLOTTED_ENERGIES:
         rr.send_columns(f"plots/energy/{name}", indexes=[times],
-                        columns=rr.Scalars.columns(scalars=data.energies[:, k]), recording=rec)
+                        columns=rr.Scalars.columns(scalars=data.energy(name)), recording=rec)
     for a in range(3):
         rr.send_columns(f"plots/moments/M{a + 1}", indexes=[times],
                         columns=rr.Scalars.columns(scalars=data.moments[:, a]), recording=rec)
         rr.send_columns(f"plots/inertia/I{a + 1}", indexes=[times],
                         columns=rr.Scalars.columns(scalars=data.inertia[:, a]), recording=rec)
-    for t, event in data.events:
-        rr.set_time(TIMELINE, duration=t, recording=rec)
-        level = "ERROR" if event.get("event") == "blow_up" else "INFO"
-        rr.log("events", rr.TextLog(_event_text(event), level=level), recording=rec)
-
-
-def _event_text(event: dict) -> str:
-    kind = event.get("event", "?")
-    when = event.get("time", float("nan"))
-    if kind == "flip":
-        return f"flip of e2 ({event.get('direction', '')}) at t = {when:.2f}"
-    if kind == "blow_up":
-        return f"blow-up at t = {when:.3f}: {event.get('reason', '')}"
-    return f"{kind} at t = {when:.2f}"
+    for recorded in data.events:
+        rr.set_time(TIMELINE, duration=recorded.t, recording=rec)
+        level = "ERROR" if recorded.event.kind == EventKind.BLOW_UP else "INFO"
+        rr.log("events", rr.TextLog(event_text(recorded.event), level=level), recording=rec)

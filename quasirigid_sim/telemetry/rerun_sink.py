@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from .mcap_read import RunData
+from ..core.analysis import Event
+from ..ros.messages import ENERGY_LABELS, Sample
+from .records import RecordedEvent, RunData
 from .rerun_layout import send_run
 from .rerun_viewer import DEFAULT_GRPC, new_recording
 
@@ -16,6 +18,19 @@ TRACE_HISTORY = 960
 
 
 RERUN_SPECS = "off | save:PATH.rrd | connect:ADDRESS"
+
+
+class _Tick(NamedTuple):
+    """The numbers of one tick the sink draws (fields named as the Sample's)."""
+
+    t: float
+    quaternion: np.ndarray
+    moments: np.ndarray
+    inertia: np.ndarray
+    energies: np.ndarray
+
+
+_WIDTHS = (4, 3, 3, len(ENERGY_LABELS))
 
 
 def parse_rerun_spec(spec: str) -> tuple[str, str]:
@@ -41,44 +56,34 @@ class RerunSink:
         self.mass = mass
         self.s_hat = s_hat
         self.flush_every = flush_every
-        self._rows: dict[str, list] = {"t": [], "q": [], "m": [], "i": [], "e": []}
-        self._history: list[tuple] = []
+        self._pending: list[_Tick] = []
+        self._history: list[_Tick] = []     # ticks already sent, kept to draw the traces of the next ones
         self._static_sent = False
-        self._events: list[tuple[float, dict]] = []
+        self._events: list[RecordedEvent] = []
 
-    def tick(self, sample: Any, messages: Any) -> None:
+    def tick(self, sample: Sample, messages: Any) -> None:
         """One tick, from its numbers (the TelemetrySink interface; the messages are not read)."""
-        self._rows["t"].append(sample.t)
-        self._rows["q"].append(tuple(sample.quaternion))
-        self._rows["m"].append(tuple(sample.moments))
-        self._rows["i"].append(tuple(sample.inertia))
-        self._rows["e"].append(tuple(sample.energies))
-        if len(self._rows["t"]) >= self.flush_every:
+        # copies: the sample's arrays may be views of the integrator's state
+        self._pending.append(_Tick(sample.t, *(np.array(getattr(sample, f), dtype=float) for f in _Tick._fields[1:])))
+        if len(self._pending) >= self.flush_every:
             self.flush()
 
-    def event(self, event: Any, message: Any, t: float) -> None:
+    def event(self, event: Event, message: Any, t: float) -> None:
         """An event (the TelemetrySink interface)."""
-        self._events.append((t, event.as_dict()))
+        self._events.append(RecordedEvent(t, event))
 
     def flush(self) -> None:
         """Send the buffered ticks (with enough history for the traces)."""
-        rows = self._rows
-        if not rows["t"] and not self._events:
+        if not self._pending and not self._events:
             return
-        history = self._history
-        t = np.array([h[0] for h in history] + rows["t"])
-        q = np.array([h[1] for h in history] + rows["q"]).reshape(-1, 4)
-        new = len(rows["t"])
-        data = RunData(t, q, np.array([h[2] for h in history] + rows["m"]).reshape(-1, 3),
-                       np.array([h[3] for h in history] + rows["i"]).reshape(-1, 3),
-                       np.array([h[4] for h in history] + rows["e"]).reshape(-1, 5),
-                       self.s_hat, self.mass, self._events)
-        # ticks kept only to draw the traces of the next rows
-        self._history = (history + list(zip(rows["t"], rows["q"], rows["m"], rows["i"], rows["e"],
-                                            strict=True)))[-TRACE_HISTORY:]
-        send_run(self.rec, data, static=not self._static_sent, log_from=len(t) - new)
+        ticks = self._history + self._pending
+        columns = [np.array([getattr(k, f) for k in ticks]).reshape(len(ticks), width)
+                   for f, width in zip(_Tick._fields[1:], _WIDTHS, strict=True)]
+        data = RunData(np.array([k.t for k in ticks]), *columns, self.s_hat, self.mass, self._events)
+        send_run(self.rec, data, static=not self._static_sent, log_from=len(self._history))
         self._static_sent = True
-        self._rows = {k: [] for k in rows}
+        self._history = ticks[-TRACE_HISTORY:]
+        self._pending = []
         self._events = []
 
     def close(self) -> None:
