@@ -3,6 +3,8 @@
 Starts sim_node as a subprocess (localhost discovery, a private domain) and
 subscribes from this process. Prints measured numbers, side by side in one
 run. Targets: < 10 % of one core and p99 jitter < 2 ms at 100 Hz, rtf 1.
+The rclpy-timer comparison runs this script itself as the node
+(``--rclpy-timer-node``: a SimNode subclass stepped by an rclpy timer).
 
     .venv/bin/python benchmarks/bench_node.py [--seconds 10] [--record]
 """
@@ -31,7 +33,21 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
+from quasirigid_sim.nodes.sim_node import SimNode  # noqa: E402
+from quasirigid_sim.ros.lifecycle import run_node  # noqa: E402
+
 VENV_BIN = Path(sys.executable).parent
+TIMER_NODE = "--rclpy-timer-node"
+
+
+class TimerSteppedSimNode(SimNode):
+    """sim_node stepped by an rclpy timer instead of its own thread (for the comparison only)."""
+
+    def start_stepping(self) -> None:
+        self._timer = self.create_timer(1.0 / self.get_parameter("publish_rate").value, self.guarded_tick)
+
+    def stop_stepping(self) -> None:
+        self._timer.cancel()
 
 
 class Probe:
@@ -73,9 +89,9 @@ class Probe:
 
 
 def start(extra: list[str], stepping: str = "thread") -> subprocess.Popen:
-    cmd = [str(VENV_BIN / "sim_node"), "--ros-args", "-p", "publish_rate:=100.0", *extra]
-    env = {**os.environ, "QUASIRIGID_STEPPING": stepping}
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    node = [str(VENV_BIN / "sim_node")] if stepping == "thread" else [sys.executable, __file__, TIMER_NODE]
+    cmd = [*node, "--ros-args", "-p", "publish_rate:=100.0", *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def measure(probe: Probe, proc: psutil.Process, seconds: float) -> dict[str, float]:
@@ -163,4 +179,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == [TIMER_NODE]:
+        sys.exit(run_node(TimerSteppedSimNode, "sim_node", [sys.argv[0], *sys.argv[2:]]))
     main()

@@ -9,15 +9,13 @@ every stamp and ``/clock``. ``real_time_factor = 0`` runs as fast as possible
 The timer is a thread of its own on absolute deadlines rather than an rclpy
 timer: rclpy's executor rebuilds its wait set on every wake-up, which at
 100 Hz costs more CPU than the simulation and more jitter
-(``benchmarks/bench_node.py`` measures both; ``QUASIRIGID_STEPPING=rclpy_timer``
-selects the rclpy timer for that comparison). The executor (main thread)
-serves parameters and services; a lock keeps the two from touching the
-integrator at once.
+(``benchmarks/bench_node.py`` measures both, with a subclass that overrides
+:meth:`SimNode.start_stepping`). The executor (main thread) serves parameters
+and services; a lock keeps the two from touching the integrator at once.
 """
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 import time
@@ -93,7 +91,6 @@ class SimNode(Node):
         self._integrator = Integrator(validate_values(self._values))  # ParameterError → exit 2
         self._rate = float(self._values["publish_rate"])
         self._frame_id = str(self._values["frame_id"])
-        self._real_time_factor = float(self._values["real_time_factor"])
         self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
                                   for t in messages.TOPICS}
         self.sinks: list[TelemetrySink] = []
@@ -103,7 +100,7 @@ class SimNode(Node):
         self._marker_every = max(1, round(self._rate / messages.MARKER_RATE))
         self._detector = EventDetector()
         self._paused = False
-        self._failed: BlowUpError | None = None
+        self._blown_up = False     # stopped by a blow-up until ~/reset
         self._lag = LagMonitor()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -115,14 +112,26 @@ class SimNode(Node):
         self.get_logger().info(
             f"simulating {params.model} model, d = {params.d.tolist()}, "
             f"gamma = {params.gamma.tolist()}, sigma = {params.sigma.tolist()} "
-            f"at {self._rate:g} Hz, real_time_factor {self._real_time_factor:g}")
+            f"at {self._rate:g} Hz, real_time_factor {self.real_time_factor:g}")
         self._publish_state()
+        self._thread: threading.Thread | None = None
+        self.start_stepping()
+
+    def start_stepping(self) -> None:
+        """Start the stepping thread (a benchmark's subclass steps another way)."""
         self._thread = threading.Thread(target=self._run, name="sim_loop", daemon=True)
-        self._timer = None
-        if os.environ.get("QUASIRIGID_STEPPING") == "rclpy_timer":   # bench_node.py's comparison
-            self._timer = self.create_timer(1.0 / self._rate, self._guarded_tick)
-        else:
-            self._thread.start()
+        self._thread.start()
+
+    def stop_stepping(self) -> None:
+        """Stop the stepping thread and wait for its last tick (bounded)."""
+        self._stop.set()
+        if self._thread is not None and self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulation time per wall time now (0: as fast as possible)."""
+        return float(self._values["real_time_factor"])
 
     def _open_sinks(self) -> None:
         # every output is checked before any is opened: a refused start leaves existing files alone
@@ -184,8 +193,6 @@ class SimNode(Node):
         for p in params:
             self._values[p.name] = check_type(DECLARATION_BY_NAME[p.name], p)
         names = {p.name for p in params}
-        if "real_time_factor" in names:
-            self._real_time_factor = float(self._values["real_time_factor"])
         if names & RUNTIME_MODEL_KEYS:
             self._integrator.set_parameters(validate_values(self._values))
         pending = [n for n in names if DECLARATION_BY_NAME[n].applies != RUNTIME]
@@ -200,7 +207,7 @@ class SimNode(Node):
     def _reset_locked(self, response: Trigger.Response) -> Trigger.Response:
         self._integrator = Integrator(validate_values(self._values))
         self._detector.reset()
-        self._failed = None
+        self._blown_up = False
         self._publish_event(Event(EventKind.RESET, 0.0))
         self._publish_state()
         response.success = True
@@ -220,7 +227,7 @@ class SimNode(Node):
         """The parameters the simulation runs with now."""
         return self._integrator.params
 
-    def _guarded_tick(self) -> bool:
+    def guarded_tick(self) -> bool:
         """One tick; False once the context is shut down. Any failure takes the blow-up path."""
         try:
             self._tick()
@@ -236,9 +243,9 @@ class SimNode(Node):
         period = 1.0 / self._rate
         deadline = time.perf_counter()
         while not self._stop.is_set() and self.context.ok():
-            if not self._guarded_tick():
+            if not self.guarded_tick():
                 return
-            if self._real_time_factor == 0 and not self._paused and self._failed is None:
+            if self.real_time_factor == 0 and not self._paused and not self._blown_up:
                 deadline = time.perf_counter()
                 time.sleep(0)  # as fast as possible, but let the executor thread in
                 continue
@@ -251,14 +258,14 @@ class SimNode(Node):
 
     def _tick(self) -> None:
         with self._lock:
-            if self._paused or self._failed is not None:
+            if self._paused or self._blown_up:
                 self._lag.restart(None)
                 return
-            dt = self._real_time_factor / self._rate if self._real_time_factor > 0 else 1.0 / self._rate
-            self._step(dt)
-            reached = self._lag.check(self._integrator.t, self._real_time_factor)
+            rtf = self.real_time_factor
+            self._step((rtf if rtf > 0 else 1.0) / self._rate)
+            reached = self._lag.check(self._integrator.t, rtf)
             if reached is not None:
-                reason = (f"asked real_time_factor {self._real_time_factor:g}, reached {reached:.3g} "
+                reason = (f"asked real_time_factor {rtf:g}, reached {reached:.3g} "
                           f"over the last {LagMonitor.WINDOW:g} s")
                 self.get_logger().warning(f"falling behind: {reason}", throttle_duration_sec=10.0)
                 self._publish_event(Event(EventKind.FALLING_BEHIND, self._integrator.t, reason=reason))
@@ -272,7 +279,7 @@ class SimNode(Node):
         self._publish_state()
 
     def _blow_up(self, reason: str, t: float) -> None:
-        self._failed = BlowUpError(reason, t)
+        self._blown_up = True
         self.get_logger().error(f"simulation blew up at t = {t:.6g}: {reason}; stopped "
                                 "publishing (call ~/reset to start again)")
         self._publish_event(Event(EventKind.BLOW_UP, t, reason=reason))
@@ -297,19 +304,15 @@ class SimNode(Node):
 
     def _publish_event(self, event: Event) -> None:
         if event.kind in (EventKind.FLIP, EventKind.RELAXED):
-            self.get_logger().info(f"{event.kind} at t = {event.t:.3f}")
+            self.get_logger().info(messages.event_text(event))
         msg = messages.event_message(event)
-        self._topic_publishers["~/events"].publish(msg)
+        self._topic_publishers[messages.EVENTS.name].publish(msg)
         for sink in self.sinks:
             sink.event(event, msg, self._integrator.t)
 
     def close(self) -> None:
         """Stop stepping, then flush and close the telemetry writers."""
-        self._stop.set()
-        if self._timer is not None:
-            self._timer.cancel()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
+        self.stop_stepping()
         # a tick holds the lock: never close a sink in the middle of one (bounded, never a hang)
         locked = self._lock.acquire(timeout=5.0)
         try:
