@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 from pathlib import Path
@@ -64,14 +65,13 @@ def ros_context(ros_domain):
     rclpy.shutdown(context=context)
 
 
-@pytest.fixture
-def probe(ros_context):
-    """A node in the test process, with its own executor."""
+def _probe(context, name: str):
+    """A node in the test process, with its own executor (``executor_for_test``)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    node = rclpy.create_node("test_probe", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     node.executor_for_test = executor
     yield node
@@ -80,18 +80,45 @@ def probe(ros_context):
 
 
 @pytest.fixture
-def start_node(ros_domain, tmp_path):
-    """Start sim_node (or another executable) as a subprocess; stopped at teardown."""
+def probe(ros_context):
+    """A node in the test process, with its own executor."""
+    yield from _probe(ros_context, "test_probe")
+
+
+@pytest.fixture(scope="module")
+def module_probe(ros_context):
+    """A probe node shared by the tests of one module (with ``module_start_node``)."""
+    yield from _probe(ros_context, "test_module_probe")
+
+
+@contextlib.contextmanager
+def _node_starter(log_dir: Path):
     from ros_support import NodeProcess, node_command
 
     started = []
 
     def start(params=None, executable="sim_node", params_file=None):
         proc = NodeProcess(node_command(executable, params, params_file),
-                           tmp_path / f"{executable}-{len(started)}.log")
+                           log_dir / f"{executable}-{len(started)}.log")
         started.append(proc)
         return proc
 
-    yield start
-    for proc in started:
-        proc.stop()
+    try:
+        yield start
+    finally:
+        for proc in started:
+            proc.stop()
+
+
+@pytest.fixture
+def start_node(ros_domain, tmp_path):
+    """Start sim_node (or another executable) as a subprocess; stopped at teardown."""
+    with _node_starter(tmp_path) as start:
+        yield start
+
+
+@pytest.fixture(scope="module")
+def module_start_node(ros_domain, tmp_path_factory):
+    """``start_node`` for a node the tests of one module share (stopped after the module)."""
+    with _node_starter(tmp_path_factory.mktemp("nodes")) as start:
+        yield start

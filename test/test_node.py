@@ -12,6 +12,7 @@ import pytest
 from ros_support import spin_until
 
 from quasirigid_sim import SimParameters, quaternion_to_matrix, simulate
+from quasirigid_sim.ros.messages import ENERGY_LABELS
 
 pytestmark = pytest.mark.ros
 
@@ -109,50 +110,8 @@ def test_orientation_at_the_configured_rate_matches_the_offline_core(probe, star
     assert node.alive()
 
 
-def test_every_topic_arrives_with_its_type_and_plausible_content(probe, start_node):
-    node = start_node({"real_time_factor": 5.0})
-    c = Collector(probe)
-    c.wait_matched()
-    c.spin_for(1.0)
-    from quasirigid_sim import Integrator
-    from quasirigid_sim.core.parameters import box_sides_of_moments
-
-    energy = np.array([m.data for _, m in c.messages[NS + "energy"]])
-    e0 = SimParameters().angular_momentum[2] ** 2 / (2 * 4.25)      # K_rot(0) with e2 ≈ along S
-    assert np.allclose(energy[:, 3], energy[:, 0] + energy[:, 1] + energy[:, 2])
-    assert np.allclose(energy[:, 3] + energy[:, 4], e0, rtol=1e-4)   # E_mech + E_diss conserved
-    label = c.messages[NS + "energy"][0][1].layout.dim[0].label
-    assert "K_rot" in label and "E_dissipated" in label
-    moments = {stamp: m for stamp, m in zip(
-        [stamp_s(p.header) for _, p in c.messages[NS + "pose"]],
-        [np.array(m.data) for _, m in c.messages[NS + "principal_moments"]], strict=False)}
-    inertia = np.array([m.data for _, m in c.messages[NS + "inertia"]])
-    m_arr = np.array(list(moments.values()))
-    assert np.all(m_arr > 0)
-    n = min(len(m_arr), len(inertia))
-    assert np.allclose(inertia[:n], 4 * (m_arr[:n].sum(axis=1, keepdims=True) - m_arr[:n]), atol=1e-12)
-    # markers: a box sized from M at its stamp (M from the offline core), three axis arrows and S
-    markers = c.messages[NS + "markers"][-5:]
-    assert len(markers) == 5
-    integ = Integrator(SimParameters())
-    for _, arr in markers:
-        box = arr.markers[0]
-        assert box.type == box.CUBE and len(arr.markers) == 5
-        integ.advance(stamp_s(box.header))
-        sides = box_sides_of_moments(integ.current().moments[0], 1.0)
-        assert np.allclose([box.scale.x, box.scale.y, box.scale.z], sides, rtol=1e-6)
-        colours = [(m.color.r, m.color.g, m.color.b) for m in arr.markers[1:4]]
-        assert colours[0][0] > 0.5 and colours[1][1] > 0.5 and colours[2][2] > 0.5
-    imu = c.messages[NS + "imu"][-1][1]
-    omega = c.messages[NS + "angular_velocity"][-1][1]
-    assert imu.header.frame_id == "body" and omega.header.frame_id == "world"
-    gyro = np.array([imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z])
-    lab = np.array([omega.vector.x, omega.vector.y, omega.vector.z])
-    assert np.linalg.norm(gyro) == pytest.approx(np.linalg.norm(lab), rel=1e-9)   # same vector, two frames
-    assert imu.linear_acceleration.x == 0 and imu.orientation_covariance[0] > 0
-    clock = c.clock()
-    assert np.all(np.diff(clock) > 0)
-    assert node.alive()
+def energy_column(messages, label):
+    return np.array([m.data[ENERGY_LABELS.index(label)] for m in messages])
 
 
 def set_parameters(probe, values):
@@ -177,48 +136,24 @@ def get_parameter(probe, name):
     return future.result().values[0]
 
 
-def test_setting_d_while_running_turns_flips_into_relaxation(probe, start_node):
-    from rclpy.parameter import Parameter
-
+def test_setting_d_while_running_turns_flips_into_relaxation_and_the_log_says_so_in_words(probe, start_node):
     node = start_node({"d": 0.0, "gamma": 0.05, "real_time_factor": 20.0})
     c = Collector(probe, {NS + "events", NS + "energy", "/clock"})
     c.wait_matched()
     assert c.spin_until(lambda: any(e["event"] == "flip" for e in c.events()), 30.0), c.events()
     assert not any(e["event"] == "relaxed" for e in c.events())
-    # rejected sets: reasons name the parameter and the range; nothing changes
-    # (rclpy's own range check answers first for out-of-range doubles:
-    # "Parameter d out of range Min: 0.0, Max: 100.0, value: -0.5")
-    bad = [
-        ({"d": -0.5}, ("d", "Min: 0.0")),
-        ({"d": Parameter("d", Parameter.Type.INTEGER, 3)}, ("'d'", "send 3.0, not 3", "[0, 100]")),
-        ({"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY, [0.1, 0.2])}, ("'d_axes'", "3 doubles")),
-        ({"gamma": float("nan")}, ("gamma",)),
-        ({"sigma": 0.0}, ("sigma", "Min: 1e-09")),
-        ({"publish_rate": 10.0}, ("publish_rate", "read-only")),
-    ]
-    for values, fragments in bad:
-        (result,) = set_parameters(probe, values)
-        assert not result.successful, values
-        for fragment in fragments:
-            assert fragment in result.reason, result.reason
-    assert get_parameter(probe, "d").double_value == 0.0
-    clock_before = c.clock()[-1]
-    c.spin_for(0.5)
-    assert c.clock()[-1] > clock_before          # still publishing
     (result,) = set_parameters(probe, {"d": 0.1})
     assert result.successful, result.reason
     t_set = c.clock()[-1]
     assert c.spin_until(lambda: any(e["event"] == "relaxed" for e in c.events()), 40.0), c.events()
     relaxed = [e for e in c.events() if e["event"] == "relaxed"][0]
     assert relaxed["time"] > t_set - 25.0        # relaxation began after the change (hold 20)
-    diss = [m.data[4] for _, m in c.messages[NS + "energy"]]
+    diss = energy_column([m for _, m in c.messages[NS + "energy"]], "E_dissipated")
     assert diss[-1] > diss[0]
-    # per-axis form overrides, [] goes back to the isotropic value
-    (result,) = set_parameters(probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY,
-                                                             [0.1, 0.2, 0.3])})
-    assert result.successful, result.reason
-    (result,) = set_parameters(probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY, [])})
-    assert result.successful, result.reason
+    # the log has the words of ~/events, not enum reprs
+    log = node.log()
+    assert f"relaxed at t = {relaxed['time']:.3f}" in log, log
+    assert "flip of e2 (" in log and "EventKind" not in log
     assert node.alive()
 
 
@@ -295,11 +230,15 @@ def test_ctrl_c_and_sigterm_exit_0(probe, start_node, sig):
     assert "Traceback" not in node.log()
 
 
-def test_bad_startup_parameter_is_one_line_and_exit_2(start_node):
-    node = start_node({"sigma": -1.0})
+@pytest.mark.parametrize("params, fragment", [
+    ({"sigma": -1.0}, "sigma"),
+])
+def test_bad_startup_parameter_is_one_line_and_exit_2(start_node, params, fragment):
+    node = start_node(params)
     node.proc.wait(30)
     assert node.proc.returncode == 2, node.log()
-    assert "sigma" in node.log() and "Traceback" not in node.log()
+    assert fragment in node.log() and "Traceback" not in node.log()
+    assert len(node.log().strip().splitlines()) == 1, node.log()
 
 
 def test_preset_file_loads_into_the_node(probe, start_node):

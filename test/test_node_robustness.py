@@ -122,10 +122,12 @@ def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(prob
     assert ticks >= 10.0 * elapsed, (ticks, elapsed)
     slowed = any(e["event"] == "falling_behind" for e in c.events())
     assert ticks >= 0.5 * 100.0 * elapsed or slowed, (ticks, elapsed, c.events()[-5:])
-    # back to the defaults: back at the rate
-    assert all(r.successful for r in set_parameters(probe, {
-        "d": 0.1, "gamma": 0.05, "sigma": 0.1, "real_time_factor": 5.0, "d_axes": [], "gamma_axes": [],
-        "sigma_axes": []}))
+    # back to the defaults (every parameter the fuzz may have changed): back at the rate
+    from quasirigid_sim.ros.parameters import DECLARATIONS, READ_ONLY
+
+    defaults = {d.name: [] if d.default is None else d.default for d in DECLARATIONS if d.applies != READ_ONLY}
+    results = set_parameters(probe, {**defaults, "real_time_factor": 5.0})
+    assert all(r.successful for r in results), [r.reason for r in results if not r.successful]
     assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
     before, t0 = c.count(NS + "orientation"), time.monotonic()
     c.spin_for(2.0)
