@@ -24,7 +24,17 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.parameter import Parameter
 
-from ..core.parameters import EXACT_SOURCE_ROTVEC, ParameterError, SimParameters
+from ..core.parameters import (
+    ATOL_RANGE,
+    EXACT_SOURCE_ROTVEC,
+    RTOL_RANGE,
+    S_NORM_RANGE,
+    SIGMA_MIN,
+    ParameterError,
+    SimParameters,
+    number_text,
+    range_text,
+)
 
 
 class Applies(str, enum.Enum):
@@ -50,6 +60,7 @@ class NodeParameter:
     low: float | None = None
     high: float | None = None
     optional: bool = False          # may be unset / [] (per-axis forms, box_sides)
+    low_excluded: bool = False      # low itself is not allowed (moments, sides, mass: > 0)
 
     def descriptor(self) -> ParameterDescriptor:
         """Descriptor with description, range and read-only flag.
@@ -71,22 +82,54 @@ class NodeParameter:
             d.additional_constraints = f"allowed: {self.allowed()}"
         return d
 
+    def contains(self, x: float) -> bool:
+        """True if the number ``x`` is finite and inside the declared bounds."""
+        if not math.isfinite(x):
+            return False
+        if self.low is not None and (x <= self.low if self.low_excluded else x < self.low):
+            return False
+        return self.high is None or x <= self.high
+
+    def bounds_text(self) -> str:
+        """The declared bounds as text: ``[0, 100]``, ``(0, 1e9]``, ``> 0``, or ``""``."""
+        if self.low is not None and self.high is not None:
+            return ("(" if self.low_excluded else "[") + range_text(self.low, self.high)[1:]
+        if self.low is not None:
+            return f"{'>' if self.low_excluded else '≥'} {number_text(self.low)}"
+        return ""
+
     def allowed(self) -> str:
         """The allowed values as text."""
         if self.kind == "string":
             return "a string"
         if self.kind == "bool":
             return "true or false"
-        lo = "" if self.low is None else f"{self.low:g}"
-        hi = "" if self.high is None else f"{self.high:g}"
-        rng = f" in [{lo}, {hi}]" if lo or hi else ""
+        bounds = self.bounds_text()
+        rng = "" if not bounds else f" in {bounds}" if bounds[0] in "[(" else f" {bounds}"
         if self.kind == "double":
             return f"a double{rng}"
         extra = " (or [] for not set)" if self.optional else ""
         return f"3 doubles{rng}{extra}"
 
 
-_CORE = SimParameters()   # the one home of the model's defaults
+_CORE = SimParameters()   # the one home of the model's defaults and ranges
+
+# The node's own limits, beyond the core's (the CLI and sweeps have none of them). A ROS
+# FloatingPointRange needs both ends (rqt_reconfigure draws it as a slider), so each double
+# gets an upper end that a live node can still show:
+#: d, γ, Σ: 1000–2000× the source's 0.1, 0.05, 0.1. At d = 100 and the default |S| the relaxation
+#: is over in a few 10 ms ticks (slower tail rate −λ₊ = 64 per time unit, 0.57 at d = 0.1:
+#: docs/physics.md, tail relaxation rate) and the integrator takes 311 steps per time unit (23 at
+#: d = 0.1); at Σ = 100 the linear estimate of the centrifugal stretching, ΔM ≈ 2ΣΩ², is hundreds
+#: of times M^rest
+COEFFICIENT_MAX = 100.0
+#: the mass only sizes the drawn box (a_α = √(12 M_α / m)): at 1e9 the default body is 1e-4 across
+MASS_MAX = 1e9
+#: 1000 Hz leaves a tick 1 ms for its ~135 µs of Python and the DDS delivery (bench_node.py)
+PUBLISH_RATE_RANGE = (0.1, 1000.0)
+#: 10× the largest factor sustained at 100 Hz (1e5, bench_node.py; 3e5 was not): a margin, reported
+#: by falling_behind when not reached
+REAL_TIME_FACTOR_MAX = 1e6
 
 
 def _triple(values) -> list[float]:
@@ -96,37 +139,42 @@ def _triple(values) -> list[float]:
 DECLARATIONS = (
     NodeParameter("model", _CORE.model, "string", RESET,
                   "dissipative Euler equations or 'euler' (rigid limit: M fixed, d, gamma, sigma unused)"),
-    NodeParameter("d", float(_CORE.d[0]), "double", RUNTIME, "orientational diffusion d (isotropic)", 0.0, 100.0),
-    NodeParameter("gamma", float(_CORE.gamma[0]), "double", RUNTIME, "dilational friction gamma (isotropic)", 0.0, 100.0),
+    NodeParameter("d", float(_CORE.d[0]), "double", RUNTIME, "orientational diffusion d (isotropic)",
+                  0.0, COEFFICIENT_MAX),
+    NodeParameter("gamma", float(_CORE.gamma[0]), "double", RUNTIME, "dilational friction gamma (isotropic)",
+                  0.0, COEFFICIENT_MAX),
     NodeParameter("sigma", float(_CORE.sigma[0]), "double", RUNTIME,
                   "equilibrium covariance Sigma of the moments (inverse elastic constant, isotropic)",
-                  1e-9, 100.0),
+                  SIGMA_MIN, COEFFICIENT_MAX),
     NodeParameter("d_axes", None, "double[3]", RUNTIME,
                   "d per principal axis; while set it overrides 'd'; set [] to go back to 'd'",
-                  0.0, 100.0, optional=True),
+                  0.0, COEFFICIENT_MAX, optional=True),
     NodeParameter("gamma_axes", None, "double[3]", RUNTIME,
                   "gamma per principal axis; while set it overrides 'gamma'; [] to go back",
-                  0.0, 100.0, optional=True),
+                  0.0, COEFFICIENT_MAX, optional=True),
     NodeParameter("sigma_axes", None, "double[3]", RUNTIME,
                   "sigma per principal axis; while set it overrides 'sigma'; [] to go back",
-                  1e-9, 100.0, optional=True),
+                  SIGMA_MIN, COEFFICIENT_MAX, optional=True),
     NodeParameter("rest_moments", _triple(_CORE.rest_moments), "double[3]", RESET,
-                  "rest central moments M_rest (eigenvalues of the gyration tensor)", 0.0, None),
+                  "rest central moments M_rest (eigenvalues of the gyration tensor)", 0.0, None,
+                  low_excluded=True),
     NodeParameter("box_sides", None, "double[3]", RESET,
                   "rest body as a box with these sides (M = m a^2/12); overrides rest_moments while set",
-                  0.0, None, optional=True),
-    NodeParameter("mass", _CORE.mass, "double", RESET, "body mass m (box sides, marker size)", 0.0, 1e9),
+                  0.0, None, optional=True, low_excluded=True),
+    NodeParameter("mass", _CORE.mass, "double", RESET, "body mass m (box sides, marker size)", 0.0, MASS_MAX,
+                  low_excluded=True),
     NodeParameter("angular_momentum", _triple(_CORE.angular_momentum), "double[3]", RESET,
-                  "angular momentum S, lab frame, 1e-100 <= |S| <= 1e100"),
+                  f"angular momentum S, lab frame, {number_text(S_NORM_RANGE[0])} <= |S| <= "
+                  f"{number_text(S_NORM_RANGE[1])}"),
     NodeParameter("initial_rotvec", _triple(_CORE.initial_rotvec), "double[3]", RESET,
                   "initial rotation vector Lambda(0), body to lab; the source's exact state is "
                   f"{list(EXACT_SOURCE_ROTVEC)} (unstable: e2 exactly on S)"),
-    NodeParameter("rtol", _CORE.rtol, "double", RESET, "integrator relative tolerance", 1e-14, 1e-3),
-    NodeParameter("atol", _CORE.atol, "double", RESET, "integrator absolute tolerance", 1e-20, 1e-3),
+    NodeParameter("rtol", _CORE.rtol, "double", RESET, "integrator relative tolerance", *RTOL_RANGE),
+    NodeParameter("atol", _CORE.atol, "double", RESET, "integrator absolute tolerance", *ATOL_RANGE),
     NodeParameter("publish_rate", 100.0, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
-                  0.1, 1000.0),
+                  *PUBLISH_RATE_RANGE),
     NodeParameter("real_time_factor", 1.0, "double", RUNTIME,
-                  "simulation time per wall time; 0 = as fast as possible", 0.0, 1e6),
+                  "simulation time per wall time; 0 = as fast as possible", 0.0, REAL_TIME_FACTOR_MAX),
     NodeParameter("frame_id", "world", "string", READ_ONLY, "lab frame of pose, markers, angular velocity"),
     NodeParameter("record_mcap", "", "string", READ_ONLY,
                   "if not empty: write every published message to this MCAP file"),
@@ -139,9 +187,15 @@ DECLARATION_BY_NAME = {p.name: p for p in DECLARATIONS}
 MODEL_KEYS = tuple(p.name for p in DECLARATIONS if p.name in SimParameters.KEYS)
 
 
-def _type_error(decl: NodeParameter, value: Any) -> ParameterError:
-    return ParameterError(decl.name, value, decl.allowed() + " (send 3.0, not 3)"
-                          if decl.kind == "double" else decl.allowed())
+def _type_error(decl: NodeParameter, param: Parameter) -> ParameterError:
+    """A wrong ROS type; the hint to send doubles only when integers were sent."""
+    hint = ""
+    if decl.kind == "double" and param.type_ == Parameter.Type.INTEGER:
+        hint = f" (send {param.value}.0, not {param.value})"
+    elif decl.kind == "double[3]" and param.type_ == Parameter.Type.INTEGER_ARRAY:
+        values = list(param.value)
+        hint = f" (send {[float(v) for v in values]}, not {values})"
+    return ParameterError(decl.name, param.value, decl.allowed() + hint)
 
 
 def check_type(decl: NodeParameter, param: Parameter) -> Any:
@@ -149,35 +203,34 @@ def check_type(decl: NodeParameter, param: Parameter) -> Any:
     t = param.type_
     if decl.kind == "string":
         if t != Parameter.Type.STRING:
-            raise _type_error(decl, param.value)
+            raise _type_error(decl, param)
         if "\x00" in param.value:   # rcl's C strings would cut it there ("euler\0x" → "euler")
             raise ParameterError(decl.name, param.value, decl.allowed() + " without NUL characters")
         return param.value
     if decl.kind == "bool":
         if t != Parameter.Type.BOOL:
-            raise _type_error(decl, param.value)
+            raise _type_error(decl, param)
         return bool(param.value)
     if decl.kind == "double":
         if t != Parameter.Type.DOUBLE:
-            raise _type_error(decl, param.value)
-        x = param.value
-        if not math.isfinite(x) or (decl.low is not None and x < decl.low) or (
-                decl.high is not None and x > decl.high):
-            raise ParameterError(decl.name, x, decl.allowed())
-        return x
+            raise _type_error(decl, param)
+        if not decl.contains(param.value):
+            raise ParameterError(decl.name, param.value, decl.allowed())
+        return param.value
     # double[3]
-    if decl.optional and (t == Parameter.Type.NOT_SET or (
-            t in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.BYTE_ARRAY, Parameter.Type.INTEGER_ARRAY,
-                  Parameter.Type.STRING_ARRAY, Parameter.Type.BOOL_ARRAY) and len(param.value) == 0)):
+    if decl.optional and (t == Parameter.Type.NOT_SET or (t in _ARRAYS and len(param.value) == 0)):
         return None
     if t != Parameter.Type.DOUBLE_ARRAY or len(param.value) != 3:
-        raise _type_error(decl, param.value)
+        raise _type_error(decl, param)
     values = [float(v) for v in param.value]
-    for v in values:
-        if not math.isfinite(v) or (decl.low is not None and v < decl.low) or (
-                decl.high is not None and v > decl.high):
-            raise ParameterError(decl.name, values, decl.allowed())
+    if not all(decl.contains(v) for v in values):
+        raise ParameterError(decl.name, values, decl.allowed())
     return values
+
+
+# `ros2 param set … "[]"` sends an empty array of bools: an empty array of any type is "not set"
+_ARRAYS = (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.BYTE_ARRAY, Parameter.Type.INTEGER_ARRAY,
+           Parameter.Type.STRING_ARRAY, Parameter.Type.BOOL_ARRAY)
 
 
 def model_mapping(values: dict[str, Any]) -> dict[str, Any]:
