@@ -84,3 +84,59 @@ def spin_until(node, predicate, timeout: float, executor=None) -> bool:
         else:
             rclpy.spin_once(node, timeout_sec=0.05, executor=None)
     return predicate()
+
+
+def wait_for(node, future, timeout: float = 10.0):
+    """Spin ``node``'s test executor until ``future`` is done; its result."""
+    assert spin_until(node, future.done, timeout, node.executor_for_test), "no answer"
+    return future.result()
+
+
+def ros2param_dump(node, target: str = "/quasirigid_sim") -> dict:
+    """What ``ros2 param dump TARGET`` prints, as a dict, from the target's own parameter services.
+
+    As ros2param does it (jazzy): list_parameters, get_parameters of the sorted names,
+    ``parameter_value_to_python`` per value (NOT_SET → None), names split at '.' into nested
+    mappings, under ``{node full name: {ros__parameters: ...}}``.
+    """
+    from rclpy.parameter import PARAMETER_SEPARATOR_STRING, parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, target)
+    assert client.wait_for_services(timeout_sec=10.0)
+    names = sorted(wait_for(node, client.list_parameters()).result.names)
+    values = wait_for(node, client.get_parameters(names)).values
+    parameters: dict = {}
+    for name, value in zip(names, values, strict=True):
+        *groups, leaf = name.split(PARAMETER_SEPARATOR_STRING)
+        where = parameters
+        for group in groups:
+            where = where.setdefault(group, {})
+        where[leaf] = parameter_value_to_python(value)
+    return {target: {"ros__parameters": parameters}}
+
+
+def write_dump(dump: dict, path: Path) -> str:
+    """The dump as ``ros2 param dump`` writes it (``yaml.dump``, block style); its text."""
+    import yaml
+
+    text = yaml.dump(dump, default_flow_style=False)
+    path.write_text(text)
+    return text
+
+
+def ros2param_load(node, path: Path, target: str = "/quasirigid_sim") -> list[tuple[str, object, object]]:
+    """What ``ros2 param load TARGET FILE`` does (jazzy): (name, value sent, result) per parameter.
+
+    ``AsyncParameterClient.load_parameter_file``: every value re-read from its ``str()`` by PyYAML,
+    sent in one set_parameters request (each parameter set on its own, as the service does).
+    """
+    from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, target)
+    assert client.wait_for_services(timeout_sec=10.0)
+    sent = list(parameter_dict_from_yaml_file(str(path)).values())
+    results = wait_for(node, client.load_parameter_file(str(path))).results
+    assert len(results) == len(sent)
+    return [(p.name, parameter_value_to_python(p.value), r) for p, r in zip(sent, results, strict=True)]

@@ -232,6 +232,7 @@ def test_ctrl_c_and_sigterm_exit_0(probe, start_node, sig):
 
 @pytest.mark.parametrize("params, fragment", [
     ({"sigma": -1.0}, "sigma"),
+    ({"use_sim_time": True}, "sim_node publishes /clock itself"),
 ])
 def test_bad_startup_parameter_is_one_line_and_exit_2(start_node, params, fragment):
     node = start_node(params)

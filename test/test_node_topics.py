@@ -1,4 +1,4 @@
-"""One sim_node shared by the module: the content of each topic, and the sets it refuses.
+"""One sim_node shared by the module: the content of each topic, and sets it refuses or reads for what they mean.
 
 The node is only watched or sent sets that leave its state as it was (refusals, values put
 back), so sharing it keeps each test about one behaviour without a node start per test.
@@ -98,10 +98,16 @@ def test_clock_only_advances(shared):
     # rclpy's own range check answers first for out-of-range doubles
     ("d", -0.5, ("d", "Min: 0.0"), ()),
     ("d", ("INTEGER", 3), ("'d'", "send 3.0, not 3", "[0, 100]"), ()),
-    ("d_axes", ("DOUBLE_ARRAY", [0.1, 0.2]), ("'d_axes'", "3 doubles"), ()),
+    ("d", "abc", ("'d'", "a double in [0, 100]"), ("send",)),
+    ("d", ("DOUBLE_ARRAY", [0.1, 0.2, 0.3]), ("'d'", "a double in [0, 100]"), ("send",)),
+    ("d_axes", ("DOUBLE_ARRAY", [0.1, 0.2]), ("'d_axes'", "3 doubles"), ("send",)),
+    ("d_axes", ("INTEGER_ARRAY", [1, 2, 3]), ("'d_axes'", "send [1.0, 2.0, 3.0], not [1, 2, 3]"), ()),
+    ("rtol", "3", ("'rtol'", "[1e-14, 1e-3]"), ("send",)),     # ROS reads an integer in "3"
     ("gamma", float("nan"), ("gamma",), ()),
     ("sigma", 0.0, ("sigma", "Min: 1e-09"), ()),
-    ("publish_rate", 10.0, ("publish_rate", "read-only"), ()),
+    ("publish_rate", 10.0, ("'publish_rate'", "start-up value 100.0", "read-only"), ()),
+    ("rerun", "save:x.rrd", ("'rerun'", "read-only"), ()),
+    ("use_sim_time", True, ("'use_sim_time'", "publishes /clock itself"), ()),
 ])
 def test_a_refused_set_names_the_parameter_and_changes_nothing(shared, module_probe, name, value, fragments,
                                                                absent):
@@ -131,3 +137,19 @@ def test_the_per_axis_form_overrides_while_set_and_an_empty_array_goes_back(shar
     (result,) = set_parameters(module_probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY, [])})
     assert result.successful, result.reason
     assert list(get_parameter(module_probe, "d_axes").double_array_value) == []
+
+
+def test_a_string_that_reads_as_a_ros_double_is_set_as_that_double(shared, module_probe):
+    from rcl_interfaces.msg import ParameterType
+
+    for text, value in (("1e-9", 1e-9), ("1.0e-10", 1e-10)):    # the second: back to the default
+        (result,) = set_parameters(module_probe, {"rtol": text})
+        assert result.successful, result.reason
+        stored = get_parameter(module_probe, "rtol")
+        assert stored.type == ParameterType.PARAMETER_DOUBLE and stored.double_value == value
+    (result,) = set_parameters(module_probe, {"sigma_axes": "[1e-9, 0.1, 0.1]"})
+    assert result.successful, result.reason
+    assert list(get_parameter(module_probe, "sigma_axes").double_array_value) == [1e-9, 0.1, 0.1]
+    (result,) = set_parameters(module_probe, {"sigma_axes": "null"})      # null: back to not set
+    assert result.successful, result.reason
+    assert list(get_parameter(module_probe, "sigma_axes").double_array_value) == []

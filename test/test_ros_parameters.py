@@ -1,12 +1,13 @@
-"""The node's parameter rules in-process: hints, ranges and the README."""
+"""The node's parameter rules in-process: what the ROS tools' spellings mean, hints, ranges and the README."""
 
 from __future__ import annotations
 
 import re
+from array import array
 from pathlib import Path
 
 import pytest
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, get_parameter_value
 
 from quasirigid_sim import ParameterError
 from quasirigid_sim.core import parameters as core
@@ -14,9 +15,66 @@ from quasirigid_sim.ros.parameters import (
     DECLARATION_BY_NAME,
     DECLARATIONS,
     check_type,
+    ros_meaning,
+    unchanged,
 )
 
 README = Path(__file__).resolve().parents[1] / "README.md"
+NOT_SET, DOUBLE, DOUBLE_ARRAY = Parameter.Type.NOT_SET, Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY
+
+
+@pytest.mark.parametrize("name, text, kind, value", [
+    ("rtol", "1e-10", DOUBLE, 1e-10),                 # what ros2 param load makes of a dump's 1.0e-10
+    ("rtol", "1.0e-10", DOUBLE, 1e-10),
+    ("d", "0.5", DOUBLE, 0.5),
+    ("d_axes", "[1e-10, 0.1, 0.1]", DOUBLE_ARRAY, [1e-10, 0.1, 0.1]),
+    ("d_axes", "None", NOT_SET, None),                # ros2 param load's re-reading of a dump's null
+    ("gamma_axes", "null", NOT_SET, None),            # rcl's reading of a dump's null
+    ("box_sides", "~", NOT_SET, None),
+])
+def test_a_string_is_taken_for_what_ros_reads_in_it(name, text, kind, value):
+    meant = ros_meaning(DECLARATION_BY_NAME[name], Parameter(name, value=text))
+    assert meant.type_ == kind and meant.value == value
+
+
+@pytest.mark.parametrize("name, text", [
+    ("rtol", "3"),                 # an integer by ROS's rules: refused like an integer
+    ("rtol", "abc"),
+    ("rtol", "nan"),               # not a YAML float (that is .nan)
+    ("rtol", "None"),              # a double cannot be unset
+    ("angular_momentum", "null"),  # nor can S
+    ("d_axes", ""),                # an empty string is a string, not a null
+    ("d_axes", "[1e-10, 0.1]"),
+    ("d_axes", "[1, 2, 3]"),
+    ("model", "1e-10"),            # strings stay strings
+])
+def test_other_strings_are_left_for_the_type_check_to_refuse(name, text):
+    decl = DECLARATION_BY_NAME[name]
+    param = Parameter(name, value=text)
+    meant = ros_meaning(decl, param)
+    assert meant is param
+    if decl.kind != "string":
+        with pytest.raises(ParameterError, match=f"'{name}'"):
+            check_type(decl, meant)
+
+
+@pytest.mark.parametrize("current, sent, same", [
+    (Parameter("rerun", value="off"), Parameter("rerun", value=False), True),   # YAML 1.1: off is false
+    (Parameter("rerun", value="off"), Parameter("rerun", value="off"), True),
+    (Parameter("rerun", value="off"), Parameter("rerun", value=True), False),
+    (Parameter("record_mcap", value=""), Parameter("record_mcap", value=""), True),
+    (Parameter("publish_rate", value=100.0), Parameter("publish_rate", value=100.0), True),
+    (Parameter("publish_rate", value=100.0), Parameter("publish_rate", value=100), False),
+    (Parameter("use_sim_time", value=False), Parameter("use_sim_time", value=True), False),
+    (Parameter("d_axes", NOT_SET), Parameter("d_axes", value="None"), False),   # a string; ros_meaning reads nulls
+    (Parameter("d_axes", NOT_SET), Parameter("d_axes", NOT_SET), False),          # a deletion
+    (Parameter("d_axes", DOUBLE_ARRAY, array("d", [0.1, 0.2, 0.3])), Parameter("d_axes", value=[0.1, 0.2, 0.3]),
+     True),                                                                      # as stored, as sent
+    (Parameter("frame_id", value="a: b: c"), Parameter("frame_id", value="a: b: c"), True),   # YAML cannot read it
+    (Parameter("frame_id", value="a: b: c"), Parameter("frame_id", value="world"), False),
+])
+def test_unchanged_is_the_same_value_as_sent_or_as_ros2param_re_reads_it(current, sent, same):
+    assert unchanged(current, sent) is same
 
 
 def test_the_hint_to_send_doubles_comes_only_with_integers():
@@ -67,3 +125,10 @@ def test_readme_parameter_table_states_every_declared_range():
         assert decl.bounds_text() in rows[decl.name], (decl.name, decl.bounds_text())
     low, high = (core.number_text(x) for x in core.S_NORM_RANGE)
     assert f"{low} ≤ \\|S\\| ≤ {high}" in rows["angular_momentum"]
+
+
+def test_rclpy_re_reads_a_double_without_a_dot_as_a_string():
+    # the premise of ros_meaning: ros2 param load sends str(value) through PyYAML (YAML 1.1)
+    assert get_parameter_value(str(1e-10)).string_value == "1e-10"
+    assert get_parameter_value(str(None)).string_value == "None"
+    assert get_parameter_value(str(0.5)).double_value == 0.5

@@ -12,6 +12,11 @@ timer: rclpy's executor rebuilds its wait set on every wake-up, which at
 (``benchmarks/bench_node.py`` measures both, with a subclass that overrides
 :meth:`SimNode.start_stepping`). The executor (main thread) serves parameters
 and services; a lock keeps the two from touching the integrator at once.
+
+Parameters sent by the ROS 2 tools are read as those tools mean them
+(:mod:`quasirigid_sim.ros.parameters`): a dump's ``null`` is "not set", a
+string that is a ROS double is that double, and a parameter the node cannot
+change (read-only, ``use_sim_time``) accepts the value it already has.
 """
 
 from __future__ import annotations
@@ -37,8 +42,13 @@ from ..ros.parameters import (
     DECLARATION_BY_NAME,
     DECLARATIONS,
     MODEL_KEYS,
+    RCLPY_PARAMETERS,
+    READ_ONLY,
     RUNTIME,
+    NodeParameter,
     check_type,
+    ros_meaning,
+    unchanged,
     validate_values,
 )
 from ..telemetry.sink import TelemetrySink
@@ -86,7 +96,9 @@ class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         for decl in DECLARATIONS:
-            self.declare_parameter(decl.name, decl.default, decl.descriptor())
+            self._declare(decl)
+        if self.get_parameter("use_sim_time").value:
+            raise ParameterError("use_sim_time", True, RCLPY_PARAMETERS["use_sim_time"])   # → exit 2
         self._values = {d.name: check_type(d, self.get_parameter(d.name)) for d in DECLARATIONS}
         self._integrator = Integrator(validate_values(self._values))  # ParameterError → exit 2
         self._rate = float(self._values["publish_rate"])
@@ -116,6 +128,23 @@ class SimNode(Node):
         self._publish_state()
         self._thread: threading.Thread | None = None
         self.start_stepping()
+
+    def _declare(self, decl: NodeParameter) -> None:
+        """Declare ``decl``, storing a start-up value for what it means (``null`` → not set).
+
+        rcl reads a dump's ``null`` in a --params-file as the string "null"; the parameter is
+        declared again with its meaning, so the node's own dump reads back as it was. A
+        read-only parameter is declared writable first: only then can it be declared again.
+        """
+        descriptor = decl.descriptor()
+        first = decl.descriptor()
+        first.read_only = False
+        given = self.declare_parameter(decl.name, decl.default, first)
+        meant = ros_meaning(decl, given)
+        if meant is given and not descriptor.read_only:
+            return
+        self.undeclare_parameter(decl.name)
+        self.declare_parameter(decl.name, meant.value, descriptor, ignore_override=True)
 
     def start_stepping(self) -> None:
         """Start the stepping thread (a benchmark's subclass steps another way)."""
@@ -165,25 +194,47 @@ class SimNode(Node):
         try:
             for p in params:
                 decl = DECLARATION_BY_NAME.get(p.name)
-                if decl is None:
-                    raise ParameterError(p.name, p.value, "a declared parameter of " + NODE_NAME)
+                if decl is None:   # rclpy's own (only in-process: the services answer them first)
+                    raise ParameterError(p.name, p.value, RCLPY_PARAMETERS.get(
+                        p.name, "a declared parameter of " + NODE_NAME))
                 if p.type_ == Parameter.Type.NOT_SET:   # delete_parameters: the node needs every one
                     raise ParameterError(p.name, None, "not deletable" + (
                         "; set [] to go back to the isotropic / default form" if decl.optional else ""))
                 candidate[p.name] = check_type(decl, p)
             validate_values(candidate)
         except ParameterError as err:
-            return SetParametersResult(successful=False, reason=str(err))
+            return _refused(err)
         return SetParametersResult(successful=True)
 
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
-        """rclpy's, with a reason that names an undeclared parameter (rclpy's leaves it out)."""
+        """rclpy's (behind the parameter services), after reading what the ROS tools mean.
+
+        An undeclared name is refused naming the declared ones (rclpy's reason leaves them out).
+        A value the parameter already has is answered successful and changes nothing: so
+        ``ros2 param load`` of a dump passes the read-only parameters and rclpy's own.
+        A string is read by ROS's rules (:func:`ros_meaning`); its null is set as ``[]``,
+        the node's "not set" (setting NOT_SET would delete the parameter).
+        """
+        to_set = []
         for p in parameter_list:
             if not self.has_parameter(p.name):
                 known = ", ".join(d.name for d in DECLARATIONS)
-                return SetParametersResult(successful=False, reason=str(ParameterError(
-                    p.name, p.value, f"a declared parameter of {NODE_NAME}: {known}")))
-        return super().set_parameters_atomically(parameter_list)
+                return _refused(ParameterError(p.name, p.value, f"a declared parameter of {NODE_NAME}: {known}"))
+            decl = DECLARATION_BY_NAME.get(p.name)
+            current = self.get_parameter(p.name)
+            sent = p if decl is None else ros_meaning(decl, p)
+            read_null = sent is not p and sent.type_ == Parameter.Type.NOT_SET
+            if unchanged(current, sent) or (read_null and current.type_ == Parameter.Type.NOT_SET):
+                continue
+            if decl is None:
+                return _refused(ParameterError(p.name, p.value, RCLPY_PARAMETERS.get(p.name, "its current value")))
+            if decl.applies == READ_ONLY:
+                return _refused(ParameterError(p.name, p.value, f"its start-up value {current.value!r} "
+                                               "(read-only: fixed at start-up; restart the node to change it)"))
+            to_set.append(Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, []) if read_null else sent)
+        if not to_set:
+            return SetParametersResult(successful=True)
+        return super().set_parameters_atomically(to_set)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         with self._lock:
@@ -322,6 +373,10 @@ class SimNode(Node):
         finally:
             if locked:
                 self._lock.release()
+
+
+def _refused(err: ParameterError) -> SetParametersResult:
+    return SetParametersResult(successful=False, reason=str(err))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -12,6 +12,17 @@ When a value takes effect (also in each descriptor's text):
 * ``reset``     at the next ``~/reset`` (the node keeps running with the
   old value until then): model, the body, S, Λ(0), tolerances
 * ``read-only`` fixed at start-up: publish_rate, frame_id, record_mcap, rerun
+
+Round trips with the ROS 2 tools (:func:`ros_meaning`, :func:`unchanged`):
+``ros2 param dump`` writes an unset parameter as ``null``; rcl reads that
+``null`` in a ``--params-file`` as the string ``"null"``, and ``ros2 param
+load`` re-reads every value through PyYAML (YAML 1.1), which turns the
+dump's ``null`` into the string ``"None"``, a double whose text has no dot
+(``1e-10``) into a string and the string ``off`` into ``false``. So a string
+sent to a double or per-axis parameter is taken for what ROS's parameter-file
+rules read in it (a double, 3 doubles, or null = not set), and a parameter
+the node cannot change accepts the value it already has, also as
+``ros2 param load`` re-reads it.
 """
 
 from __future__ import annotations
@@ -21,9 +32,11 @@ import enum
 import math
 from typing import Any
 
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, get_parameter_value
 
+from ..core.config import load_yaml
 from ..core.parameters import (
     ATOL_RANGE,
     EXACT_SOURCE_ROTVEC,
@@ -185,6 +198,12 @@ DECLARATIONS = (
 )
 DECLARATION_BY_NAME = {p.name: p for p in DECLARATIONS}
 MODEL_KEYS = tuple(p.name for p in DECLARATIONS if p.name in SimParameters.KEYS)
+#: parameters rclpy declares on every node, and what the node accepts for them
+RCLPY_PARAMETERS = {
+    "use_sim_time": "false: sim_node publishes /clock itself, from its simulation; its own clock stays "
+                    "the wall clock that paces the ticks",
+    "start_type_description_service": "the value it started with (read-only, rclpy's)",
+}
 
 
 def _type_error(decl: NodeParameter, param: Parameter) -> ParameterError:
@@ -231,6 +250,55 @@ def check_type(decl: NodeParameter, param: Parameter) -> Any:
 # `ros2 param set … "[]"` sends an empty array of bools: an empty array of any type is "not set"
 _ARRAYS = (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.BYTE_ARRAY, Parameter.Type.INTEGER_ARRAY,
            Parameter.Type.STRING_ARRAY, Parameter.Type.BOOL_ARRAY)
+#: what ``ros2 param load`` makes of a dump's ``null``: ``str(None)``, re-read by PyYAML
+_NONE_TEXT = "None"
+
+
+def ros_meaning(decl: NodeParameter, param: Parameter) -> Parameter:
+    """``param``, or what its string means by ROS's parameter-file rules (module docstring).
+
+    A string sent to a double is that double if ROS reads one in it (``"1e-10"``,
+    ``"0.5"``; not ``"3"``, an integer, nor ``"abc"``); to a per-axis parameter, 3
+    such doubles (``"[1e-10, 0.1, 0.1]"``) or, where it may be unset, a YAML null
+    (``"null"``, ``"~"``) or ``"None"``, returned as NOT_SET. An empty string is a
+    string, not a null. Anything else comes back unchanged, for :func:`check_type` to judge.
+    """
+    if param.type_ != Parameter.Type.STRING or decl.kind not in ("double", "double[3]") or not param.value:
+        return param
+    text = param.value
+    try:
+        value = None if text == _NONE_TEXT else load_yaml(text)
+    except yaml.YAMLError:
+        return param
+    if decl.kind == "double":
+        return Parameter(param.name, Parameter.Type.DOUBLE, value) if _is_double(value) else param
+    if decl.optional and value is None:
+        return Parameter(param.name, Parameter.Type.NOT_SET)
+    if isinstance(value, list) and len(value) == 3 and all(_is_double(v) for v in value):
+        return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, value)
+    return param
+
+
+def _is_double(value: Any) -> bool:
+    return isinstance(value, float)
+
+
+def unchanged(current: Parameter, sent: Parameter) -> bool:
+    """True if ``sent`` is the value ``current`` has, as sent or as ``ros2 param load`` re-reads it.
+
+    The re-reading is of a scalar's ``str()`` by PyYAML (``'off'`` → false); text PyYAML
+    cannot read (``"a: b: c"``) is only ever the same as itself.
+    """
+    if sent.type_ == Parameter.Type.NOT_SET:
+        return False    # a deletion, never "the same value"
+    if sent.get_parameter_value() == current.get_parameter_value():   # message fields: lists == arrays
+        return True
+    if not isinstance(current.value, (str, bool, int, float)):
+        return False
+    try:
+        return sent.get_parameter_value() == get_parameter_value(str(current.value))
+    except yaml.YAMLError:
+        return False
 
 
 def model_mapping(values: dict[str, Any]) -> dict[str, Any]:
