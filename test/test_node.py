@@ -42,13 +42,20 @@ class Collector:
 
         self.probe = probe
         self.messages: dict[str, list] = {}
+        self._subscriptions = []
         for name, typ in msg_types().items():
             if topics is not None and name not in topics:
                 continue
             self.messages[name] = []
             durability = DurabilityPolicy.TRANSIENT_LOCAL if name.endswith("events") else DurabilityPolicy.VOLATILE
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
-            probe.create_subscription(typ, name, self._callback(name), qos)
+            self._subscriptions.append(probe.create_subscription(typ, name, self._callback(name), qos))
+
+    def close(self):
+        """Unsubscribe (what is queued for this probe and not yet taken is dropped)."""
+        for subscription in self._subscriptions:
+            self.probe.destroy_subscription(subscription)
+        self._subscriptions = []
 
     def _callback(self, name):
         def store(msg):

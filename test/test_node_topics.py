@@ -153,3 +153,27 @@ def test_a_string_that_reads_as_a_ros_double_is_set_as_that_double(shared, modul
     (result,) = set_parameters(module_probe, {"sigma_axes": "null"})      # null: back to not set
     assert result.successful, result.reason
     assert list(get_parameter(module_probe, "sigma_axes").double_array_value) == []
+
+
+def test_no_parameter_can_be_deleted_and_a_set_per_axis_form_stays(shared, module_probe):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from ros_support import wait_for
+
+    (result,) = set_parameters(module_probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY,
+                                                                    [0.1, 0.2, 0.3])})
+    assert result.successful, result.reason
+    client = AsyncParameterClient(module_probe, "quasirigid_sim")
+    names = ["d_axes", "gamma_axes", "sigma_axes", "box_sides", "d"]
+    results = wait_for(module_probe, client.delete_parameters(names)).results
+    for name, result in zip(names, results, strict=True):
+        assert not result.successful and name in result.reason and "not deletable" in result.reason
+    assert list(get_parameter(module_probe, "d_axes").double_array_value) == [0.1, 0.2, 0.3]
+    assert set(names) <= set(wait_for(module_probe, client.list_parameters()).result.names)
+    (result,) = set_parameters(module_probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY, [])})
+    assert result.successful, result.reason
+
+
+def test_an_undeclared_name_is_refused_naming_the_declared_ones(shared, module_probe):
+    (result,) = set_parameters(module_probe, {"gama": 0.1})
+    assert not result.successful and "'gama'" in result.reason and "gamma" in result.reason
