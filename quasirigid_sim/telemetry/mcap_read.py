@@ -110,67 +110,71 @@ def _parameters(scan: McapScan) -> dict[str, Any] | None:
     return None
 
 
-def read_run(path: str | Path) -> tuple[RunData, McapScan]:
-    """The ticks of a recording of the node's topics (node, CLI or recorder_node) and its scan.
+class _RunCollector:
+    """The node's topics of a scan, keyed by (run, log time); a run ends where the pose stamps go back
+    or a ``reset`` event comes."""
 
-    Ticks are matched across topics by log time within a run; a run ends
-    where the pose stamps go back (or a ``reset`` event comes), so runs
-    between ``~/reset`` calls stay apart and follow each other on the timeline.
-    """
-    from rclpy.serialization import deserialize_message
+    def __init__(self) -> None:
+        self.series: dict[str, dict[tuple[int, int], Any]] = {name: {} for name in READ_TOPICS}
+        self.events: list[tuple[int, int, Any]] = []   # (run, log time, Event)
+        self.marker_geometry: tuple | None = None      # ((run, log time), box scale, tip of the S arrow)
+        self._run, self._last_pose, self._reset_pending = 0, None, False
 
-    from .cdr import read_float64_multiarray, read_pose_stamped
-
-    series: dict[str, dict[tuple[int, int], Any]] = {name: {} for name in READ_TOPICS}
-    events: list[tuple[int, int, Any]] = []
-    marker_geometry = None
-    run, last_pose, reset_pending = 0, None, False
-    scan = McapScan(path)
-    for schema, channel, message in scan.iter_messages():
+    def add(self, schema: Any, channel: Any, message: Any) -> None:
+        """Take one message if it is one of ours (foreign channels and undecodable messages are skipped)."""
         name = "~/" + channel.topic.rsplit("/", 1)[-1]   # the relative name, whatever the namespace
-        if name not in series or schema is None or channel.message_encoding != "cdr" \
+        if name not in self.series or schema is None or channel.message_encoding != "cdr" \
                 or schema.encoding != "ros2msg":
-            continue   # foreign channels (JSON, schemaless, other types) are not ours
+            return   # foreign channels (JSON, schemaless, other types) are not ours
         try:
-            if name == messages.POSE.name:
-                if reset_pending or (last_pose is not None and message.log_time < last_pose):
-                    run += 1
-                    reset_pending = False
-                last_pose = message.log_time
-                _, (_, _, _, qx, qy, qz, qw) = read_pose_stamped(message.data)
-                series[name][run, message.log_time] = (qw, qx, qy, qz)
-            elif name in ARRAY_TOPICS:
-                series[name][run, message.log_time] = read_float64_multiarray(message.data)
-            elif name == messages.EVENTS.name:
-                event = messages.event_from_message(deserialize_message(message.data, message_class(schema.name)))
-                if event.kind == EventKind.RESET:
-                    reset_pending = True
-                events.append((run + (1 if reset_pending else 0), message.log_time, event))
-            elif name == messages.MARKERS.name and marker_geometry is None:
-                msg = deserialize_message(message.data, message_class(schema.name))
-                if len(msg.markers) > 4:
-                    marker_geometry = ((run, message.log_time), msg.markers[0].scale, msg.markers[4].points[1])
+            self._add(name, schema, message)
         except Exception:   # a message that does not decode as its type: skip it, keep the rest
-            continue
-    pose, moments, inertia, energy = (series[t.name] for t in (messages.POSE, messages.PRINCIPAL_MOMENTS,
-                                                                messages.INERTIA, messages.ENERGY))
-    keys = sorted(set(pose) & set(moments) & set(inertia) & set(energy))
-    if not keys:
-        raise ParameterError("mcap", str(path), "a recording of sim_node's topics (pose, principal_moments, "
-                             "inertia and energy at matching times); " + scan.salvage_text())
-    s_hat, mass = np.array([0.0, 0.0, 1.0]), 1.0
-    params = _parameters(scan)
+            return
+
+    def _add(self, name: str, schema: Any, message: Any) -> None:
+        from rclpy.serialization import deserialize_message
+
+        from .cdr import read_float64_multiarray, read_pose_stamped
+
+        key = (self._run, message.log_time)
+        if name == messages.POSE.name:
+            if self._reset_pending or (self._last_pose is not None and message.log_time < self._last_pose):
+                self._run += 1
+                self._reset_pending = False
+                key = (self._run, message.log_time)
+            self._last_pose = message.log_time
+            _, (_, _, _, qx, qy, qz, qw) = read_pose_stamped(message.data)
+            self.series[name][key] = (qw, qx, qy, qz)
+        elif name in ARRAY_TOPICS:
+            self.series[name][key] = read_float64_multiarray(message.data)
+        elif name == messages.EVENTS.name:
+            event = messages.event_from_message(deserialize_message(message.data, message_class(schema.name)))
+            if event.kind == EventKind.RESET:
+                self._reset_pending = True
+            self.events.append((self._run + (1 if self._reset_pending else 0), message.log_time, event))
+        elif name == messages.MARKERS.name and self.marker_geometry is None:
+            msg = deserialize_message(message.data, message_class(schema.name))
+            if len(msg.markers) > 4:
+                self.marker_geometry = (key, msg.markers[0].scale, msg.markers[4].points[1])
+
+
+def _body(params: dict[str, Any] | None, collected: _RunCollector) -> tuple[np.ndarray, float]:
+    """Ŝ and the mass: from the parameters metadata, else from the marker geometry, else (ẑ, 1)."""
     if params is not None:
         s = np.array(params["angular_momentum"], dtype=float)
-        s_hat, mass = s / np.linalg.norm(s), float(params["mass"])
-    elif marker_geometry is not None:   # older recordings and recorder_node: from the marker geometry
-        key, scale, tip = marker_geometry
-        v = np.array([tip.x, tip.y, tip.z])
-        s_hat = v / np.linalg.norm(v)
-        if key in moments:
-            m = np.asarray(moments[key])
-            mass = mass_of_box(m, [scale.x, scale.y, scale.z])
-    # runs one after the other on the timeline, each from the end of the previous one
+        return s / np.linalg.norm(s), float(params["mass"])
+    if collected.marker_geometry is None:
+        return np.array([0.0, 0.0, 1.0]), 1.0
+    key, scale, tip = collected.marker_geometry   # older recordings and recorder_node
+    v = np.array([tip.x, tip.y, tip.z])
+    moments = collected.series[messages.PRINCIPAL_MOMENTS.name]
+    mass = mass_of_box(np.asarray(moments[key]), [scale.x, scale.y, scale.z]) if key in moments else 1.0
+    return v / np.linalg.norm(v), mass
+
+
+def _run_offsets(keys: list[tuple[int, int]]) -> tuple[np.ndarray, dict[int, float]]:
+    """The timeline of the ticks ``keys`` and each run's offset: runs one after the other, each
+    from the end of the previous one."""
     runs = np.array([k[0] for k in keys])
     stamps = np.array([k[1] for k in keys]) * 1e-9
     offset = {}
@@ -179,8 +183,29 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
         st = stamps[runs == r]
         offset[int(r)] = start - st[0]
         start += st[-1] - st[0] + (st[1] - st[0] if st.size > 1 else 0.0)
-    timeline = stamps + np.array([offset[int(r)] for r in runs])
-    placed = sorted((RecordedEvent(t * 1e-9 + offset.get(r, 0.0), e, r) for r, t, e in events),
+    return stamps + np.array([offset[int(r)] for r in runs]), offset
+
+
+def read_run(path: str | Path) -> tuple[RunData, McapScan]:
+    """The ticks of a recording of the node's topics (node, CLI or recorder_node) and its scan.
+
+    Ticks are matched across topics by log time within a run; a run ends
+    where the pose stamps go back (or a ``reset`` event comes), so runs
+    between ``~/reset`` calls stay apart and follow each other on the timeline.
+    """
+    collected = _RunCollector()
+    scan = McapScan(path)
+    for schema, channel, message in scan.iter_messages():
+        collected.add(schema, channel, message)
+    pose, moments, inertia, energy = (collected.series[t.name] for t in (
+        messages.POSE, messages.PRINCIPAL_MOMENTS, messages.INERTIA, messages.ENERGY))
+    keys = sorted(set(pose) & set(moments) & set(inertia) & set(energy))
+    if not keys:
+        raise ParameterError("mcap", str(path), "a recording of sim_node's topics (pose, principal_moments, "
+                             "inertia and energy at matching times); " + scan.salvage_text())
+    s_hat, mass = _body(_parameters(scan), collected)
+    timeline, offset = _run_offsets(keys)
+    placed = sorted((RecordedEvent(t * 1e-9 + offset.get(r, 0.0), e, r) for r, t, e in collected.events),
                     key=lambda e: (e.t, e.run))
     data = RunData(
         t=timeline,
