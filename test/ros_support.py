@@ -86,6 +86,30 @@ def spin_until(node, predicate, timeout: float, executor=None) -> bool:
     return predicate()
 
 
+def parameter_client(node, target: str = "/quasirigid_sim"):
+    """One AsyncParameterClient per probe node and target, services waited for.
+
+    Not one per request: every client adds six service clients to the probe's wait set, which
+    the executor rebuilds on each spin (300 of them made a probe use most of a core).
+    """
+    from rclpy.parameter_client import AsyncParameterClient
+
+    clients = node.__dict__.setdefault("parameter_clients_for_test", {})
+    if target not in clients:
+        clients[target] = AsyncParameterClient(node, target)
+    assert clients[target].wait_for_services(timeout_sec=10.0)
+    return clients[target]
+
+
+def service_client(node, srv_type, name: str):
+    """One service client per probe node and service (see parameter_client), service waited for."""
+    clients = node.__dict__.setdefault("service_clients_for_test", {})
+    if name not in clients:
+        clients[name] = node.create_client(srv_type, name)
+    assert clients[name].wait_for_service(timeout_sec=10.0)
+    return clients[name]
+
+
 def wait_for(node, future, timeout: float = 10.0):
     """Spin ``node``'s test executor until ``future`` is done; its result."""
     assert spin_until(node, future.done, timeout, node.executor_for_test), "no answer"
@@ -100,10 +124,8 @@ def ros2param_dump(node, target: str = "/quasirigid_sim") -> dict:
     mappings, under ``{node full name: {ros__parameters: ...}}``.
     """
     from rclpy.parameter import PARAMETER_SEPARATOR_STRING, parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
 
-    client = AsyncParameterClient(node, target)
-    assert client.wait_for_services(timeout_sec=10.0)
+    client = parameter_client(node, target)
     names = sorted(wait_for(node, client.list_parameters()).result.names)
     values = wait_for(node, client.get_parameters(names)).values
     parameters: dict = {}
@@ -132,10 +154,8 @@ def ros2param_load(node, path: Path, target: str = "/quasirigid_sim") -> list[tu
     sent in one set_parameters request (each parameter set on its own, as the service does).
     """
     from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
 
-    client = AsyncParameterClient(node, target)
-    assert client.wait_for_services(timeout_sec=10.0)
+    client = parameter_client(node, target)
     sent = list(parameter_dict_from_yaml_file(str(path)).values())
     results = wait_for(node, client.load_parameter_file(str(path))).results
     assert len(results) == len(sent)

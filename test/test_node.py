@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from ros_support import spin_until
+from ros_support import parameter_client, service_client, spin_until, wait_for
 
 from quasirigid_sim import SimParameters, quaternion_to_matrix, simulate
 from quasirigid_sim.ros.messages import ENERGY_LABELS
@@ -123,24 +123,13 @@ def energy_column(messages, label):
 
 def set_parameters(probe, values):
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
-    client = AsyncParameterClient(probe, "quasirigid_sim")
-    assert client.wait_for_services(timeout_sec=10.0)
     params = [v if isinstance(v, Parameter) else Parameter(k, value=v) for k, v in values.items()]
-    future = client.set_parameters(params)
-    spin_until(probe, future.done, 10.0, probe.executor_for_test)
-    return future.result().results
+    return wait_for(probe, parameter_client(probe).set_parameters(params)).results
 
 
 def get_parameter(probe, name):
-    from rclpy.parameter_client import AsyncParameterClient
-
-    client = AsyncParameterClient(probe, "quasirigid_sim")
-    assert client.wait_for_services(timeout_sec=10.0)
-    future = client.get_parameters([name])
-    spin_until(probe, future.done, 10.0, probe.executor_for_test)
-    return future.result().values[0]
+    return wait_for(probe, parameter_client(probe).get_parameters([name])).values[0]
 
 
 def test_setting_d_while_running_turns_flips_into_relaxation_and_the_log_says_so_in_words(probe, start_node):
@@ -165,11 +154,7 @@ def test_setting_d_while_running_turns_flips_into_relaxation_and_the_log_says_so
 
 
 def call(probe, srv_type, name, request):
-    client = probe.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=10.0)
-    future = client.call_async(request)
-    spin_until(probe, future.done, 10.0, probe.executor_for_test)
-    return future.result()
+    return wait_for(probe, service_client(probe, srv_type, name).call_async(request))
 
 
 def test_pause_stops_the_clock_and_reset_goes_back_to_zero(probe, start_node):

@@ -157,13 +157,12 @@ def test_a_string_that_reads_as_a_ros_double_is_set_as_that_double(shared, modul
 
 def test_no_parameter_can_be_deleted_and_a_set_per_axis_form_stays(shared, module_probe):
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-    from ros_support import wait_for
+    from ros_support import parameter_client, wait_for
 
     (result,) = set_parameters(module_probe, {"d_axes": Parameter("d_axes", Parameter.Type.DOUBLE_ARRAY,
                                                                     [0.1, 0.2, 0.3])})
     assert result.successful, result.reason
-    client = AsyncParameterClient(module_probe, "quasirigid_sim")
+    client = parameter_client(module_probe)
     names = ["d_axes", "gamma_axes", "sigma_axes", "box_sides", "d"]
     results = wait_for(module_probe, client.delete_parameters(names)).results
     for name, result in zip(names, results, strict=True):
