@@ -9,15 +9,18 @@ every stamp and ``/clock``. ``real_time_factor = 0`` runs as fast as possible
 The timer is a thread of its own on absolute deadlines rather than an rclpy
 timer: rclpy's executor rebuilds its wait set on every wake-up, which at
 100 Hz costs more CPU than the simulation and more jitter
-(``benchmarks/bench_node.py`` measures both; ``QUASIRIGID_STEPPING=rclpy_timer``
-selects the rclpy timer for that comparison). The executor (main thread)
-serves parameters and services; a lock keeps the two from touching the
-integrator at once.
+(``benchmarks/bench_node.py`` measures both, with a subclass that overrides
+:meth:`SimNode.start_stepping`). The executor (main thread) serves parameters
+and services; a lock keeps the two from touching the integrator at once.
+
+Parameters sent by the ROS 2 tools are read as those tools mean them
+(:mod:`quasirigid_sim.ros.parameters`): a dump's ``null`` is "not set", a
+string that is a ROS double is that double, and a parameter the node cannot
+change (read-only, ``use_sim_time``) accepts the value it already has.
 """
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 import time
@@ -39,8 +42,13 @@ from ..ros.parameters import (
     DECLARATION_BY_NAME,
     DECLARATIONS,
     MODEL_KEYS,
+    RCLPY_PARAMETERS,
+    READ_ONLY,
     RUNTIME,
+    NodeParameter,
     check_type,
+    ros_meaning,
+    unchanged,
     validate_values,
 )
 from ..telemetry.sink import TelemetrySink
@@ -88,12 +96,13 @@ class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         for decl in DECLARATIONS:
-            self.declare_parameter(decl.name, decl.default, decl.descriptor())
+            self._declare(decl)
+        if self.get_parameter("use_sim_time").value:
+            raise ParameterError("use_sim_time", True, RCLPY_PARAMETERS["use_sim_time"])   # → exit 2
         self._values = {d.name: check_type(d, self.get_parameter(d.name)) for d in DECLARATIONS}
         self._integrator = Integrator(validate_values(self._values))  # ParameterError → exit 2
         self._rate = float(self._values["publish_rate"])
         self._frame_id = str(self._values["frame_id"])
-        self._real_time_factor = float(self._values["real_time_factor"])
         self._topic_publishers = {t.name: self.create_publisher(t.msg_type, t.name, t.qos)
                                   for t in messages.TOPICS}
         self.sinks: list[TelemetrySink] = []
@@ -103,7 +112,7 @@ class SimNode(Node):
         self._marker_every = max(1, round(self._rate / messages.MARKER_RATE))
         self._detector = EventDetector()
         self._paused = False
-        self._failed: BlowUpError | None = None
+        self._blown_up = False     # stopped by a blow-up until ~/reset
         self._lag = LagMonitor()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -115,14 +124,43 @@ class SimNode(Node):
         self.get_logger().info(
             f"simulating {params.model} model, d = {params.d.tolist()}, "
             f"gamma = {params.gamma.tolist()}, sigma = {params.sigma.tolist()} "
-            f"at {self._rate:g} Hz, real_time_factor {self._real_time_factor:g}")
+            f"at {self._rate:g} Hz, real_time_factor {self.real_time_factor:g}")
         self._publish_state()
+        self._thread: threading.Thread | None = None
+        self.start_stepping()
+
+    def _declare(self, decl: NodeParameter) -> None:
+        """Declare ``decl``, storing a start-up value for what it means (``null`` → not set).
+
+        rcl reads a dump's ``null`` in a --params-file as the string "null"; the parameter is
+        declared again with its meaning, so the node's own dump reads back as it was. A
+        read-only parameter is declared writable first: only then can it be declared again.
+        """
+        descriptor = decl.descriptor()
+        first = decl.descriptor()
+        first.read_only = False
+        given = self.declare_parameter(decl.name, decl.default, first)
+        meant = ros_meaning(decl, given)
+        if meant is given and not descriptor.read_only:
+            return
+        self.undeclare_parameter(decl.name)
+        self.declare_parameter(decl.name, meant.value, descriptor, ignore_override=True)
+
+    def start_stepping(self) -> None:
+        """Start the stepping thread (a benchmark's subclass steps another way)."""
         self._thread = threading.Thread(target=self._run, name="sim_loop", daemon=True)
-        self._timer = None
-        if os.environ.get("QUASIRIGID_STEPPING") == "rclpy_timer":   # bench_node.py's comparison
-            self._timer = self.create_timer(1.0 / self._rate, self._guarded_tick)
-        else:
-            self._thread.start()
+        self._thread.start()
+
+    def stop_stepping(self) -> None:
+        """Stop the stepping thread and wait for its last tick (bounded)."""
+        self._stop.set()
+        if self._thread is not None and self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulation time per wall time now (0: as fast as possible)."""
+        return float(self._values["real_time_factor"])
 
     def _open_sinks(self) -> None:
         # every output is checked before any is opened: a refused start leaves existing files alone
@@ -156,25 +194,47 @@ class SimNode(Node):
         try:
             for p in params:
                 decl = DECLARATION_BY_NAME.get(p.name)
-                if decl is None:
-                    raise ParameterError(p.name, p.value, "a declared parameter of " + NODE_NAME)
+                if decl is None:   # rclpy's own (only in-process: the services answer them first)
+                    raise ParameterError(p.name, p.value, RCLPY_PARAMETERS.get(
+                        p.name, "a declared parameter of " + NODE_NAME))
                 if p.type_ == Parameter.Type.NOT_SET:   # delete_parameters: the node needs every one
                     raise ParameterError(p.name, None, "not deletable" + (
                         "; set [] to go back to the isotropic / default form" if decl.optional else ""))
                 candidate[p.name] = check_type(decl, p)
             validate_values(candidate)
         except ParameterError as err:
-            return SetParametersResult(successful=False, reason=str(err))
+            return _refused(err)
         return SetParametersResult(successful=True)
 
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
-        """rclpy's, with a reason that names an undeclared parameter (rclpy's leaves it out)."""
+        """rclpy's (behind the parameter services), after reading what the ROS tools mean.
+
+        An undeclared name is refused naming the declared ones (rclpy's reason leaves them out).
+        A value the parameter already has is answered successful and changes nothing: so
+        ``ros2 param load`` of a dump passes the read-only parameters and rclpy's own.
+        A string is read by ROS's rules (:func:`ros_meaning`); its null is set as ``[]``,
+        the node's "not set" (setting NOT_SET would delete the parameter).
+        """
+        to_set = []
         for p in parameter_list:
             if not self.has_parameter(p.name):
                 known = ", ".join(d.name for d in DECLARATIONS)
-                return SetParametersResult(successful=False, reason=str(ParameterError(
-                    p.name, p.value, f"a declared parameter of {NODE_NAME}: {known}")))
-        return super().set_parameters_atomically(parameter_list)
+                return _refused(ParameterError(p.name, p.value, f"a declared parameter of {NODE_NAME}: {known}"))
+            decl = DECLARATION_BY_NAME.get(p.name)
+            current = self.get_parameter(p.name)
+            sent = p if decl is None else ros_meaning(decl, p)
+            read_null = sent is not p and sent.type_ == Parameter.Type.NOT_SET
+            if unchanged(current, sent) or (read_null and current.type_ == Parameter.Type.NOT_SET):
+                continue
+            if decl is None:
+                return _refused(ParameterError(p.name, p.value, RCLPY_PARAMETERS.get(p.name, "its current value")))
+            if decl.applies == READ_ONLY:
+                return _refused(ParameterError(p.name, p.value, f"its start-up value {current.value!r} "
+                                               "(read-only: fixed at start-up; restart the node to change it)"))
+            to_set.append(Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, []) if read_null else sent)
+        if not to_set:
+            return SetParametersResult(successful=True)
+        return super().set_parameters_atomically(to_set)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         with self._lock:
@@ -184,8 +244,6 @@ class SimNode(Node):
         for p in params:
             self._values[p.name] = check_type(DECLARATION_BY_NAME[p.name], p)
         names = {p.name for p in params}
-        if "real_time_factor" in names:
-            self._real_time_factor = float(self._values["real_time_factor"])
         if names & RUNTIME_MODEL_KEYS:
             self._integrator.set_parameters(validate_values(self._values))
         pending = [n for n in names if DECLARATION_BY_NAME[n].applies != RUNTIME]
@@ -200,7 +258,7 @@ class SimNode(Node):
     def _reset_locked(self, response: Trigger.Response) -> Trigger.Response:
         self._integrator = Integrator(validate_values(self._values))
         self._detector.reset()
-        self._failed = None
+        self._blown_up = False
         self._publish_event(Event(EventKind.RESET, 0.0))
         self._publish_state()
         response.success = True
@@ -220,7 +278,7 @@ class SimNode(Node):
         """The parameters the simulation runs with now."""
         return self._integrator.params
 
-    def _guarded_tick(self) -> bool:
+    def guarded_tick(self) -> bool:
         """One tick; False once the context is shut down. Any failure takes the blow-up path."""
         try:
             self._tick()
@@ -236,9 +294,9 @@ class SimNode(Node):
         period = 1.0 / self._rate
         deadline = time.perf_counter()
         while not self._stop.is_set() and self.context.ok():
-            if not self._guarded_tick():
+            if not self.guarded_tick():
                 return
-            if self._real_time_factor == 0 and not self._paused and self._failed is None:
+            if self.real_time_factor == 0 and not self._paused and not self._blown_up:
                 deadline = time.perf_counter()
                 time.sleep(0)  # as fast as possible, but let the executor thread in
                 continue
@@ -251,14 +309,14 @@ class SimNode(Node):
 
     def _tick(self) -> None:
         with self._lock:
-            if self._paused or self._failed is not None:
+            if self._paused or self._blown_up:
                 self._lag.restart(None)
                 return
-            dt = self._real_time_factor / self._rate if self._real_time_factor > 0 else 1.0 / self._rate
-            self._step(dt)
-            reached = self._lag.check(self._integrator.t, self._real_time_factor)
+            rtf = self.real_time_factor
+            self._step((rtf if rtf > 0 else 1.0) / self._rate)
+            reached = self._lag.check(self._integrator.t, rtf)
             if reached is not None:
-                reason = (f"asked real_time_factor {self._real_time_factor:g}, reached {reached:.3g} "
+                reason = (f"asked real_time_factor {rtf:g}, reached {reached:.3g} "
                           f"over the last {LagMonitor.WINDOW:g} s")
                 self.get_logger().warning(f"falling behind: {reason}", throttle_duration_sec=10.0)
                 self._publish_event(Event(EventKind.FALLING_BEHIND, self._integrator.t, reason=reason))
@@ -272,7 +330,7 @@ class SimNode(Node):
         self._publish_state()
 
     def _blow_up(self, reason: str, t: float) -> None:
-        self._failed = BlowUpError(reason, t)
+        self._blown_up = True
         self.get_logger().error(f"simulation blew up at t = {t:.6g}: {reason}; stopped "
                                 "publishing (call ~/reset to start again)")
         self._publish_event(Event(EventKind.BLOW_UP, t, reason=reason))
@@ -297,19 +355,15 @@ class SimNode(Node):
 
     def _publish_event(self, event: Event) -> None:
         if event.kind in (EventKind.FLIP, EventKind.RELAXED):
-            self.get_logger().info(f"{event.kind} at t = {event.t:.3f}")
+            self.get_logger().info(messages.event_text(event))
         msg = messages.event_message(event)
-        self._topic_publishers["~/events"].publish(msg)
+        self._topic_publishers[messages.EVENTS.name].publish(msg)
         for sink in self.sinks:
             sink.event(event, msg, self._integrator.t)
 
     def close(self) -> None:
         """Stop stepping, then flush and close the telemetry writers."""
-        self._stop.set()
-        if self._timer is not None:
-            self._timer.cancel()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
+        self.stop_stepping()
         # a tick holds the lock: never close a sink in the middle of one (bounded, never a hang)
         locked = self._lock.acquire(timeout=5.0)
         try:
@@ -319,6 +373,10 @@ class SimNode(Node):
         finally:
             if locked:
                 self._lock.release()
+
+
+def _refused(err: ParameterError) -> SetParametersResult:
+    return SetParametersResult(successful=False, reason=str(err))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,134 @@
+"""The node's parameter rules in-process: what the ROS tools' spellings mean, hints, ranges and the README."""
+
+from __future__ import annotations
+
+import re
+from array import array
+from pathlib import Path
+
+import pytest
+from rclpy.parameter import Parameter, get_parameter_value
+
+from quasirigid_sim import ParameterError
+from quasirigid_sim.core import parameters as core
+from quasirigid_sim.ros.parameters import (
+    DECLARATION_BY_NAME,
+    DECLARATIONS,
+    check_type,
+    ros_meaning,
+    unchanged,
+)
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+NOT_SET, DOUBLE, DOUBLE_ARRAY = Parameter.Type.NOT_SET, Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY
+
+
+@pytest.mark.parametrize("name, text, kind, value", [
+    ("rtol", "1e-10", DOUBLE, 1e-10),                 # what ros2 param load makes of a dump's 1.0e-10
+    ("rtol", "1.0e-10", DOUBLE, 1e-10),
+    ("d", "0.5", DOUBLE, 0.5),
+    ("d_axes", "[1e-10, 0.1, 0.1]", DOUBLE_ARRAY, [1e-10, 0.1, 0.1]),
+    ("d_axes", "None", NOT_SET, None),                # ros2 param load's re-reading of a dump's null
+    ("gamma_axes", "null", NOT_SET, None),            # rcl's reading of a dump's null
+    ("box_sides", "~", NOT_SET, None),
+])
+def test_a_string_is_taken_for_what_ros_reads_in_it(name, text, kind, value):
+    meant = ros_meaning(DECLARATION_BY_NAME[name], Parameter(name, value=text))
+    assert meant.type_ == kind and meant.value == value
+
+
+@pytest.mark.parametrize("name, text", [
+    ("rtol", "3"),                 # an integer by ROS's rules: refused like an integer
+    ("rtol", "abc"),
+    ("rtol", "nan"),               # not a YAML float (that is .nan)
+    ("rtol", "None"),              # a double cannot be unset
+    ("angular_momentum", "null"),  # nor can S
+    ("d_axes", ""),                # an empty string is a string, not a null
+    ("d_axes", "[1e-10, 0.1]"),
+    ("d_axes", "[1, 2, 3]"),
+    ("model", "1e-10"),            # strings stay strings
+])
+def test_other_strings_are_left_for_the_type_check_to_refuse(name, text):
+    decl = DECLARATION_BY_NAME[name]
+    param = Parameter(name, value=text)
+    meant = ros_meaning(decl, param)
+    assert meant is param
+    if decl.kind != "string":
+        with pytest.raises(ParameterError, match=f"'{name}'"):
+            check_type(decl, meant)
+
+
+@pytest.mark.parametrize("current, sent, same", [
+    (Parameter("rerun", value="off"), Parameter("rerun", value=False), True),   # YAML 1.1: off is false
+    (Parameter("rerun", value="off"), Parameter("rerun", value="off"), True),
+    (Parameter("rerun", value="off"), Parameter("rerun", value=True), False),
+    (Parameter("record_mcap", value=""), Parameter("record_mcap", value=""), True),
+    (Parameter("publish_rate", value=100.0), Parameter("publish_rate", value=100.0), True),
+    (Parameter("publish_rate", value=100.0), Parameter("publish_rate", value=100), False),
+    (Parameter("use_sim_time", value=False), Parameter("use_sim_time", value=True), False),
+    (Parameter("d_axes", NOT_SET), Parameter("d_axes", value="None"), False),   # a string; ros_meaning reads nulls
+    (Parameter("d_axes", NOT_SET), Parameter("d_axes", NOT_SET), False),          # a deletion
+    (Parameter("d_axes", DOUBLE_ARRAY, array("d", [0.1, 0.2, 0.3])), Parameter("d_axes", value=[0.1, 0.2, 0.3]),
+     True),                                                                      # as stored, as sent
+    (Parameter("frame_id", value="a: b: c"), Parameter("frame_id", value="a: b: c"), True),   # YAML cannot read it
+    (Parameter("frame_id", value="a: b: c"), Parameter("frame_id", value="world"), False),
+])
+def test_unchanged_is_the_same_value_as_sent_or_as_ros2param_re_reads_it(current, sent, same):
+    assert unchanged(current, sent) is same
+
+
+def test_the_hint_to_send_doubles_comes_only_with_integers():
+    def reason(name, param):
+        with pytest.raises(ParameterError) as err:
+            check_type(DECLARATION_BY_NAME[name], param)
+        return str(err.value)
+
+    assert "(send 5.0, not 5)" in reason("d", Parameter("d", value=5))
+    assert "send [1.0, 2.0, 3.0], not [1, 2, 3]" in reason("d_axes", Parameter("d_axes", value=[1, 2, 3]))
+    for name, value in (("d", "abc"), ("d", [0.1, 0.2, 0.3]), ("d", True), ("d_axes", [0.1, 0.2]),
+                        ("d_axes", ["a", "b", "c"])):
+        text = reason(name, Parameter(name, value=value))
+        assert "send" not in text and f"'{name}'" in text
+
+
+def test_the_declarations_take_their_ranges_from_the_core():
+    assert (DECLARATION_BY_NAME["rtol"].low, DECLARATION_BY_NAME["rtol"].high) == core.RTOL_RANGE
+    assert (DECLARATION_BY_NAME["atol"].low, DECLARATION_BY_NAME["atol"].high) == core.ATOL_RANGE
+    assert DECLARATION_BY_NAME["sigma"].low == DECLARATION_BY_NAME["sigma_axes"].low == core.SIGMA_MIN
+    low, high = (core.number_text(x) for x in core.S_NORM_RANGE)
+    assert f"{low} <= |S| <= {high}" in DECLARATION_BY_NAME["angular_momentum"].description
+    # every declared lower bound is one the core enforces too: the core refuses what lies below it
+    for decl in DECLARATIONS:
+        if decl.kind == "double" and decl.low is not None and decl.name in core.SimParameters.KEYS:
+            below = decl.low - max(abs(decl.low), 1e-300) * 0.5 if decl.low else -1e-3
+            with pytest.raises(ParameterError, match=f"'{decl.name}'"):
+                core.SimParameters.from_mapping({decl.name: below})
+
+
+def _readme_rows() -> dict[str, str]:
+    """Parameter name → its row of the README's parameter table (the node section's)."""
+    lines = README.read_text().splitlines()
+    start = lines.index("| parameter | default | allowed | takes effect |")
+    rows = {}
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        for name in re.findall(r"`(\w+)`", line.split("|")[1]):
+            rows[name] = line
+    return rows
+
+
+def test_readme_parameter_table_states_every_declared_range():
+    rows = _readme_rows()
+    for decl in DECLARATIONS:
+        assert decl.name in rows, decl.name
+        assert decl.bounds_text() in rows[decl.name], (decl.name, decl.bounds_text())
+    low, high = (core.number_text(x) for x in core.S_NORM_RANGE)
+    assert f"{low} ≤ \\|S\\| ≤ {high}" in rows["angular_momentum"]
+
+
+def test_rclpy_re_reads_a_double_without_a_dot_as_a_string():
+    # the premise of ros_meaning: ros2 param load sends str(value) through PyYAML (YAML 1.1)
+    assert get_parameter_value(str(1e-10)).string_value == "1e-10"
+    assert get_parameter_value(str(None)).string_value == "None"
+    assert get_parameter_value(str(0.5)).double_value == 0.5
