@@ -308,6 +308,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ParameterError("out", args.out, "a path in an existing directory")
     figures = run_sweep(spec, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler,
                         progress=False if args.no_progress else None)
+    if figures["partial_writes_removed"]:
+        print(f"removed {figures['partial_writes_removed']} half-written keys the crashed run left in {out}")
     print(f"wrote {out}: {figures['points']} points, {figures['chunks_run']} chunks run "
           f"in {figures['seconds']:.1f} s")
     return 0

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +34,21 @@ def _write(tmp_path: Path, spec: dict, name: str = "spec.yaml") -> Path:
 
 def _open(path: Path) -> xr.Dataset:
     return xr.open_zarr(path).load()
+
+
+#: a zarr (format 2) chunk file: not .zarray / .zattrs, nor a write in progress (<key>.<uuid>.partial)
+CHUNK_KEY = re.compile(r"\d+(\.\d+)*")
+
+
+def _written_flag_chunks(store: Path) -> list[str]:
+    """Chunks of ``completed`` that are on disk whole: zarr renames a chunk into place once written,
+    and the template stores no chunk of zeros (zarr skips chunks that hold only the fill value)."""
+    folder = store / "completed"
+    return [p.name for p in folder.iterdir() if CHUNK_KEY.fullmatch(p.name)] if folder.is_dir() else []
+
+
+def _partial_writes(store: Path) -> list[Path]:
+    return sorted(store.rglob("*.partial"))
 
 
 def test_grid_dataset_follows_the_contract_and_matches_single_runs(tmp_path):
@@ -124,9 +141,10 @@ def test_resume_after_sigkill_gives_the_same_dataset_bit_for_bit(tmp_path):
     cmd = [str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", str(crashed), "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
+    seen: list[str] = []
     while time.monotonic() < deadline and proc.poll() is None:
-        chunks = list((crashed / "completed").glob("*.*")) if (crashed / "completed").is_dir() else []
-        if len(chunks) >= 3:
+        seen = _written_flag_chunks(crashed)
+        if len(seen) >= 3:
             break
         time.sleep(0.01)
     assert proc.poll() is None, "the sweep finished before it could be killed"
@@ -134,10 +152,78 @@ def test_resume_after_sigkill_gives_the_same_dataset_bit_for_bit(tmp_path):
     proc.wait(10)
     partial = xr.open_zarr(crashed, consolidated=False).load()
     done = int(partial["completed"].sum())
-    assert 0 < done < 48
+    assert 2 * len(seen) <= done < 48        # chunks of 2 points: at least the flags seen on disk
     rc = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=120)
     assert rc.returncode == 0, rc.stderr
     assert _open(crashed).identical(_open(reference))
+
+
+#: runs the CLI in a process that SIGKILLs itself at the N-th time zarr renames a finished
+#: ``.partial`` write into place at a key matching a pattern: the crash leaves that write behind
+KILL_AT_RENAME = """
+import os, re, signal, sys
+from pathlib import Path
+n_kill, key, count = int(sys.argv[1]), re.compile(sys.argv[2]), [0]
+def hook(event, args):
+    if event == "os.rename" and str(args[0]).endswith(".partial") and key.fullmatch(Path(args[1]).as_posix()):
+        count[0] += 1
+        if count[0] == n_kill:
+            os.kill(os.getpid(), signal.SIGKILL)
+sys.addaudithook(hook)
+from quasirigid_sim.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
+SMALL = {"base": {"preset": "case_e", "t_end": 40.0}, "axes": {"d": [0.0, 0.1, 0.2, 0.3], "gamma": [0.0, 0.5]},
+         "chunk": 2}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_kill, key, debris_in", [
+    (3, r".*/completed/\d+\.\d+", "completed"),   # the third chunk's flags: data written, flags not
+    (2, r".*/\.zmetadata", "."),                    # the final consolidation (the first is the template's)
+])
+def test_sigkill_mid_write_leaves_debris_that_readers_ignore_and_resume_removes(tmp_path, n_kill, key, debris_in):
+    path = _write(tmp_path, SMALL)
+    reference = tmp_path / "reference.zarr"
+    run_sweep(parse_spec(SMALL), reference, progress=False)
+    crashed = tmp_path / "crashed.zarr"
+    args = ["sweep", str(path), "--out", str(crashed), "--no-progress"]
+    killed = subprocess.run([sys.executable, "-c", KILL_AT_RENAME, str(n_kill), key, *args], capture_output=True,
+                            timeout=120)
+    assert killed.returncode == -signal.SIGKILL
+    debris = _partial_writes(crashed)
+    assert [p.parent.resolve() for p in debris] == [(crashed / debris_in).resolve()], debris
+    # readers: the consolidated metadata and every chunk are whole; the debris is never opened
+    assert int(_open(crashed)["completed"].sum()) == (4 if debris_in == "completed" else 8)
+    assert main(["sweep-plot", str(crashed), "--x", "d", "--y", "gamma", "--out", str(tmp_path / "p.png")]) == 0
+    rc = subprocess.run([str(BIN / "quasirigid-sim"), *args, "--resume"], capture_output=True, text=True,
+                        timeout=120)
+    assert rc.returncode == 0, rc.stderr
+    assert f"removed {len(debris)} half-written keys" in rc.stdout
+    assert _partial_writes(crashed) == []
+    assert _open(crashed).identical(_open(reference))
+    with warnings.catch_warnings():   # nothing left that an unconsolidated listing would warn about
+        warnings.simplefilter("error")
+        assert xr.open_zarr(crashed, consolidated=False).load().identical(_open(reference))
+
+
+@pytest.mark.slow
+def test_resume_of_a_store_killed_while_it_was_created_is_one_line_and_exit_2(tmp_path, capsys):
+    path = _write(tmp_path, SMALL)
+    crashed = tmp_path / "crashed.zarr"
+    args = ["sweep", str(path), "--out", str(crashed), "--no-progress"]
+    killed = subprocess.run([sys.executable, "-c", KILL_AT_RENAME, "5", r".*", *args], capture_output=True,
+                            timeout=120)
+    assert killed.returncode == -signal.SIGKILL and crashed.is_dir() and not (crashed / ".zmetadata").exists()
+    assert main([*args, "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "'out'" in err and "without --resume" in err
+    other = _write(tmp_path, {**SMALL, "chunk": 4}, "other.yaml")
+    done = tmp_path / "done.zarr"
+    run_sweep(parse_spec(SMALL), done, progress=False)
+    assert main(["sweep", str(other), "--out", str(done), "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "same spec" in err
 
 
 @pytest.mark.slow

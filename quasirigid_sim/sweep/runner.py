@@ -8,12 +8,20 @@ per task. A task is a block of points run by the batched core
 existing cluster). The driver alone writes to the store: the data of a chunk
 first, then its ``completed`` flags, so ``--resume`` after a crash redoes
 exactly the chunks whose flags are missing and ends with the same Dataset.
+
+A SIGKILL can also leave half-written keys: zarr's LocalStore writes every key
+to ``<key>.<uuid hex>.partial`` and then renames it into place. Readers never
+open those files (a chunk or metadata key is either there whole or missing),
+but an unconsolidated listing of the store warns about one at its top level,
+so ``--resume`` deletes them (:func:`remove_partial_writes`) once it has
+checked that the store is this spec's sweep.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import re
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,6 +34,7 @@ from ..core import summary as S
 from ..core.batch import Bodies, default_workers, run_batch
 from ..core.dop853 import SolverStatus
 from ..core.integrator import failure_reason
+from ..core.parameters import ParameterError
 from ..core.summary import TailFit, Verdict
 from ..progress import Progress
 from .spec import SweepSpec, parse_spec
@@ -61,6 +70,8 @@ VECTOR_VARIABLES = (
 )
 FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "status": SolverStatus}
 REASON_WIDTH = 120
+#: name of a key zarr's LocalStore was still writing (``Path.with_suffix(f".{uuid4().hex}.partial")``)
+PARTIAL_WRITE = re.compile(r".*\.[0-9a-f]{32}\.partial")
 
 
 def _reasons(status: np.ndarray) -> np.ndarray:
@@ -179,11 +190,26 @@ def _pending(spec: SweepSpec, out: Path) -> list[tuple[slice, ...]]:
     """The chunks of an existing store whose points are not all completed."""
     import xarray as xr
 
+    # the consolidated metadata is the last key create_store writes: without it no point was run
+    if not (out / ".zmetadata").is_file():
+        raise ParameterError("out", str(out), "a sweep store to --resume (this one was cut short while it "
+                             "was being created, or is not a sweep store: remove it and run without --resume)")
     stored = xr.open_zarr(out, consolidated=True)
     if stored.attrs.get("spec") != spec_attribute(spec):
-        raise FileExistsError(f"{out} holds a sweep of another spec: --resume needs the same spec")
+        raise ParameterError("out", str(out), "a sweep store of the same spec to --resume")
     completed = stored["completed"].values
     return [b for b in _layout(spec)[1] if not completed[b].all()]
+
+
+def remove_partial_writes(out: Path) -> int:
+    """Delete the keys a killed writer left half-written in a store (see the module docstring); returns how many.
+
+    Only for a store no one is writing to (a crashed sweep's, before it resumes).
+    """
+    debris = [p for p in Path(out).rglob("*.partial") if p.is_file() and PARTIAL_WRITE.fullmatch(p.name)]
+    for path in debris:
+        path.unlink()
+    return len(debris)
 
 
 def _write_block(spec: SweepSpec, out: Path, block: tuple[slice, ...], rows: np.ndarray) -> None:
@@ -234,8 +260,10 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
     chunk is stored (tests use it to crash on purpose).
     """
     out = Path(out)
+    removed = 0
     if resume and out.exists():
         pending = _pending(spec, out)
+        removed = remove_partial_writes(out)
     else:
         if out.exists():
             raise FileExistsError(f"{out} exists: pass --resume to continue it, or choose another path")
@@ -272,4 +300,4 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
 
     zarr.consolidate_metadata(str(out))
     return {"points": spec.size, "chunks_run": len(pending), "seconds": time.monotonic() - start,
-            "workers": workers or (None if scheduler else default_workers())}
+            "workers": workers or (None if scheduler else default_workers()), "partial_writes_removed": removed}
