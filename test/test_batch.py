@@ -10,7 +10,7 @@ from scipy.integrate._ivp import dop853_coefficients as scipy_tables
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.core import dop853_tables
-from quasirigid_sim.core import summary as S
+from quasirigid_sim.core import layout as L
 from quasirigid_sim.core.analysis import linear_tail_rate
 from quasirigid_sim.core.batch import Bodies, run_batch
 from quasirigid_sim.core.summary import DetectorSettings, TailFit, Verdict
@@ -49,11 +49,11 @@ def test_batch_summaries_equal_simulate_and_analyse_on_random_points():
         summary = result.summary()
         np.testing.assert_allclose(row, summary.row, rtol=1e-12, atol=1e-15, equal_nan=True)
         # the Python EventDetector (an independent implementation) counts the same flips
-        assert row[S.S_FLIPS] == len(summary.flip_times)
+        assert row[L.S_FLIPS] == len(summary.flip_times)
         if summary.flip_times:
-            assert row[S.S_FIRST_FLIP] == pytest.approx(summary.flip_times[0], abs=1e-12)
-            assert row[S.S_LAST_FLIP] == pytest.approx(summary.flip_times[-1], abs=1e-12)
-        assert row[S.S_STEPS] == result.stats.nsteps and row[S.S_NFEV] == result.stats.nfev
+            assert row[L.S_FIRST_FLIP] == pytest.approx(summary.flip_times[0], abs=1e-12)
+            assert row[L.S_LAST_FLIP] == pytest.approx(summary.flip_times[-1], abs=1e-12)
+        assert row[L.S_STEPS] == result.stats.nsteps and row[L.S_NFEV] == result.stats.nfev
 
 
 def test_batch_does_not_depend_on_threads_or_order():
@@ -65,7 +65,7 @@ def test_batch_does_not_depend_on_threads_or_order():
 
 def _verdict(params: SimParameters, t_end: float, **kw) -> Verdict:
     row = run_batch(Bodies.from_parameters([params]), t_end, 0.05, **kw)[0]
-    return Verdict(int(row[S.S_VERDICT]))
+    return Verdict(int(row[L.S_VERDICT]))
 
 
 def test_every_verdict_is_reachable_and_means_what_it_says():
@@ -95,8 +95,8 @@ def test_tail_fit_equals_an_independent_least_squares_fit():
     stop = start + (below[0] if below.size else amplitude.size - start)
     slope = np.polyfit(traj.t[start:stop], np.log(amplitude[start:stop]), 1)[0]
     row = run_batch(Bodies.from_parameters([params]), 200.0, 0.05)[0]
-    assert TailFit(int(row[S.S_TAIL_FIT])) == TailFit.OK
-    assert row[S.S_TAIL_RATE] == pytest.approx(-slope, rel=1e-9)
+    assert TailFit(int(row[L.S_TAIL_FIT])) == TailFit.OK
+    assert row[L.S_TAIL_RATE] == pytest.approx(-slope, rel=1e-9)
 
 
 def test_tail_rate_without_a_tail_is_nan_with_a_reason():
@@ -104,8 +104,8 @@ def test_tail_rate_without_a_tail_is_nan_with_a_reason():
         SimParameters(d=0.0, gamma=0.0, initial_rotvec=TILT),           # still flipping
         SimParameters(initial_rotvec=TILT),                              # ends < 1 e-fold into the tail
     ]), 51.5, 0.05)
-    assert np.isnan(rows[:, S.S_TAIL_RATE]).all()
-    assert [TailFit(int(f)) for f in rows[:, S.S_TAIL_FIT]] == [TailFit.NOT_RELAXING, TailFit.TOO_SHORT]
+    assert np.isnan(rows[:, L.S_TAIL_RATE]).all()
+    assert [TailFit(int(f)) for f in rows[:, L.S_TAIL_FIT]] == [TailFit.NOT_RELAXING, TailFit.TOO_SHORT]
 
 
 def test_fitted_tail_rate_agrees_with_the_linear_theory_within_5_percent():
@@ -117,18 +117,18 @@ def test_fitted_tail_rate_agrees_with_the_linear_theory_within_5_percent():
                for d2, d3 in ((0.1, 0.1), (0.3, 0.02))]   # undamped but stiff: shape stays put
     rows = run_batch(Bodies.from_parameters(params), 600.0, 0.05)
     theory = np.array([linear_tail_rate(p) for p in params])
-    assert (rows[:, S.S_TAIL_FIT] == int(TailFit.OK)).all()
-    assert np.max(np.abs(rows[:, S.S_TAIL_RATE] / theory - 1)) < 0.05
+    assert (rows[:, L.S_TAIL_FIT] == int(TailFit.OK)).all()
+    assert np.max(np.abs(rows[:, L.S_TAIL_RATE] / theory - 1)) < 0.05
     # the theory does not involve d₁: changing it leaves the fitted rate where it was
     again = run_batch(Bodies.from_parameters([p.replace(d=[0.4, *p.d[1:]]) for p in params[:4]]), 600.0, 0.05)
-    np.testing.assert_allclose(again[:, S.S_TAIL_RATE], rows[:4, S.S_TAIL_RATE], rtol=0.05)
+    np.testing.assert_allclose(again[:, L.S_TAIL_RATE], rows[:4, L.S_TAIL_RATE], rtol=0.05)
 
 
 def test_escape_time_from_the_intermediate_axis_grows_like_log_of_one_over_tilt():
     tilts = np.logspace(-8, -1, 8)
     rows = run_batch(Bodies.from_parameters([SimParameters(initial_rotvec=[np.pi / 2, 0, t]) for t in tilts]),
                      400.0, 0.05)
-    relax = rows[:, S.S_RELAXATION_TIME]
+    relax = rows[:, L.S_RELAXATION_TIME]
     assert np.isfinite(relax).all()
     slope, intercept = np.polyfit(np.log(1 / tilts), relax, 1)
     residual = relax - (slope * np.log(1 / tilts) + intercept)

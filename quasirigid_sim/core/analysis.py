@@ -23,6 +23,7 @@ import numpy as np
 from . import summary as kernels
 from .dop853 import SolverStatus
 from .equations import pack_parameters
+from .layout import N_SUMMARY, SUMMARY
 from .summary import DetectorSettings, TailFit, Verdict
 from .trajectory import Trajectory
 
@@ -108,7 +109,8 @@ class RunSummary:
     """What a run did: verdict, flips, relaxation, tail rate, final state.
 
     ``row`` is the summary row of :mod:`.summary` (the same numbers a sweep
-    stores for one point); the fields below are read from it.
+    stores for one point); the fields below are read from it by the names of
+    :data:`.layout.SUMMARY`.
     """
 
     row: np.ndarray
@@ -116,53 +118,55 @@ class RunSummary:
     events: list[Event]
     blow_up: str | None = None
 
+    def _get(self, name: str) -> float:
+        return float(self.row[SUMMARY.offset(name)])
+
     @property
     def verdict(self) -> str:
         """flipping | relaxed | precessing | intermediate | minor_axis | blew_up | unfinished."""
-        return Verdict(int(self.row[kernels.S_VERDICT])).label
+        return Verdict(int(self._get("verdict"))).label
 
     @property
     def flip_count(self) -> int:
         """Number of flips."""
-        return int(self.row[kernels.S_FLIPS])
+        return int(self._get("flips"))
 
     @property
     def relaxation_time(self) -> float | None:
         """When the precession angle went below the threshold for good (None if not relaxed)."""
-        value = float(self.row[kernels.S_RELAXATION_TIME])
+        value = self._get("relaxation_time")
         return None if np.isnan(value) else value
 
     @property
     def tail_rate(self) -> float:
         """Fitted tail relaxation rate (1/time), NaN unless :attr:`tail_fit` is OK."""
-        return float(self.row[kernels.S_TAIL_RATE])
+        return self._get("tail_rate")
 
     @property
     def tail_fit(self) -> TailFit:
         """Whether the tail rate was fitted, and if not why."""
-        return TailFit(int(self.row[kernels.S_TAIL_FIT]))
+        return TailFit(int(self._get("tail_fit")))
 
     @property
     def t_end(self) -> float:
         """Time of the last sample."""
-        return float(self.row[kernels.S_T_FINAL])
+        return self._get("t_final")
 
     @property
     def final_moments(self) -> np.ndarray:
         """M at the end."""
-        return self.row[kernels.S_MOMENTS_0:kernels.S_MOMENTS_0 + 3]
+        return self.row[SUMMARY.slice("M_final")]
 
     @property
     def final_inertia(self) -> np.ndarray:
         """I at the end."""
-        return self.row[kernels.S_INERTIA_0:kernels.S_INERTIA_0 + 3]
+        return self.row[SUMMARY.slice("I_final")]
 
     @property
     def final_energies(self) -> dict[str, float]:
         """K_rot, K_dil, V_el, E_mech and E_dissipated at the end."""
-        r = self.row
-        k_rot, k_dil, v_el = (float(r[k]) for k in (kernels.S_K_ROT, kernels.S_K_DIL, kernels.S_V_EL))
-        dissipated = float(r[kernels.S_E_DIFFUSION] + r[kernels.S_E_FRICTION])
+        k_rot, k_dil, v_el = (self._get(name) for name in ("K_rot", "K_dil", "V_el"))
+        dissipated = self._get("E_dissipated_diffusion") + self._get("E_dissipated_friction")
         return {"K_rot": k_rot, "K_dil": k_dil, "V_el": v_el, "E_mech": k_rot + k_dil + v_el,
                 "E_dissipated": dissipated}
 
@@ -177,7 +181,7 @@ class RunSummary:
         rate = (f"{self.tail_rate:.6g} /time" if self.tail_fit == TailFit.OK
                 else f"- ({self.tail_fit.label})")
         lines.append(f"tail relaxation rate: {rate}; final precession angle "
-                     f"{np.degrees(self.row[kernels.S_PRECESSION_ANGLE]):.4g} deg")
+                     f"{np.degrees(self._get('final_precession_angle')):.4g} deg")
         e = self.final_energies
         lines.append(f"final (t = {self.t_end:g}): " + ", ".join(f"{k} = {v:.10g}" for k, v in e.items()))
         lines.append("final moments M = " + np.array2string(self.final_moments, precision=6)
@@ -204,7 +208,7 @@ def summary_row(traj: Trajectory, settings: DetectorSettings | None = None,
     ys = np.ascontiguousarray(traj.y, dtype=float)
     observer = kernels.new_observer()
     kernels.observe_all(observer, np.ascontiguousarray(traj.t, dtype=float), ys, p, g)
-    row = np.empty(kernels.N_SUMMARY)
+    row = np.empty(N_SUMMARY)
     kernels.finish(observer, float(traj.t[-1]), ys[-1], p, g, int(status), nsteps, nfev, row)
     return row
 

@@ -26,10 +26,10 @@ import numpy as np
 from . import dop853
 from ._compiled import kernel
 from .equations import apply_moment_bound, initial_state, pack_parameters, rhs
-from .layout import N_PARAMS, N_STATE
+from .layout import N_OBSERVER, N_PARAMS, N_STATE, N_SUMMARY
 from .parameters import SimParameters
 from .run import sample_count
-from .summary import N_OBSERVER, N_SUMMARY, DetectorSettings, finish, init_observer, observe
+from .summary import DetectorSettings, finish, init_observer, observe
 
 #: bodies per block handed to a thread
 BLOCK = 8

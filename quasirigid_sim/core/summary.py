@@ -3,9 +3,9 @@
 :func:`observe` takes one sample at a time and keeps a small state vector:
 the flip detector (hysteresis on e₂·Ŝ, as :class:`.analysis.EventDetector`),
 the relaxation detector (precession angle below a threshold for a hold time)
-and running sums of a least-squares fit of the tail relaxation rate.
-:func:`finish` turns that state and the final sample into one summary row
-(layout ``S_*``). The batch (:mod:`.batch`) and :func:`.analysis.analyse`
+and running sums of a least-squares fit of the tail relaxation rate
+(:data:`.layout.OBSERVER`). :func:`finish` turns that state and the final
+sample into one summary row (:data:`.layout.SUMMARY`). The batch (:mod:`.batch`) and :func:`.analysis.analyse`
 both use these two functions, so a sweep point and a single run are
 summarised by the same code.
 
@@ -39,9 +39,51 @@ from .layout import (
     D_V_EL,
     E_DIFFUSION,
     E_FRICTION,
+    N_OBSERVER,
+    O_BELOW,
+    O_FIRST_FLIP,
+    O_FIT,
+    O_FLIPS,
+    O_HAS_BELOW,
+    O_HAS_LAST,
+    O_HAS_ZC,
+    O_LAST_FLIP,
+    O_LAST_T,
+    O_LAST_X,
+    O_N,
+    O_POLE,
+    O_RELAXED,
+    O_ST,
+    O_STT,
+    O_STX,
+    O_SX,
+    O_T0,
+    O_X_FIRST,
+    O_X_LAST,
+    O_ZC,
     P_REST,
     P_RIGID,
     P_S,
+    S_E_DIFFUSION,
+    S_E_FRICTION,
+    S_FIRST_FLIP,
+    S_FLIPS,
+    S_INERTIA_0,
+    S_K_DIL,
+    S_K_ROT,
+    S_LAST_FLIP,
+    S_MOMENTS_0,
+    S_NFEV,
+    S_PRECESSION_AMPLITUDE,
+    S_PRECESSION_ANGLE,
+    S_RELAXATION_TIME,
+    S_STATUS,
+    S_STEPS,
+    S_T_FINAL,
+    S_TAIL_FIT,
+    S_TAIL_RATE,
+    S_V_EL,
+    S_VERDICT,
     SHAPE_0,
 )
 
@@ -90,26 +132,14 @@ class DetectorSettings:
     fit_min_efolds: float = 1.0
 
     def as_array(self) -> np.ndarray:
-        """The layout the kernels read (``G_*``)."""
-        return np.array([self.flip_threshold, self.relaxed_angle, self.hold_time, self.fit_max,
-                         self.fit_min, float(self.fit_min_samples), self.fit_min_efolds])
+        """The layout the kernels read (``G_*``: the fields in order)."""
+        return np.array([float(getattr(self, f.name)) for f in dataclasses.fields(self)])
 
 
-G_FLIP, G_RELAXED_ANGLE, G_HOLD, G_FIT_MAX, G_FIT_MIN, G_FIT_SAMPLES, G_FIT_EFOLDS = range(7)
-
-# observer state
-(O_POLE, O_HAS_LAST, O_LAST_T, O_LAST_X, O_HAS_ZC, O_ZC, O_HAS_BELOW, O_BELOW, O_RELAXED,
- O_FLIPS, O_FIRST_FLIP, O_LAST_FLIP, O_FIT, O_N, O_T0, O_ST, O_SX, O_STT, O_STX, O_X_FIRST,
- O_X_LAST) = range(21)
-N_OBSERVER = 21
+G_FLIP, G_RELAXED_ANGLE, G_HOLD, G_FIT_MAX, G_FIT_MIN, G_FIT_SAMPLES, G_FIT_EFOLDS = (
+    [f.name for f in dataclasses.fields(DetectorSettings)].index(name) for name in (
+        "flip_threshold", "relaxed_angle", "hold_time", "fit_max", "fit_min", "fit_min_samples", "fit_min_efolds"))
 FIT_IDLE, FIT_RUNNING, FIT_FROZEN = 0.0, 1.0, 2.0
-
-# summary row
-(S_VERDICT, S_STATUS, S_FLIPS, S_FIRST_FLIP, S_LAST_FLIP, S_RELAXATION_TIME, S_PRECESSION_ANGLE,
- S_PRECESSION_AMPLITUDE, S_TAIL_RATE, S_TAIL_FIT) = range(10)
-S_MOMENTS_0, S_INERTIA_0 = 10, 13
-S_K_ROT, S_K_DIL, S_V_EL, S_E_DIFFUSION, S_E_FRICTION, S_STEPS, S_NFEV, S_T_FINAL = range(16, 24)
-N_SUMMARY = 24
 
 _V_FLIPPING, _V_RELAXED, _V_PRECESSING, _V_INTERMEDIATE, _V_MINOR, _V_BLEW_UP, _V_UNFINISHED = (
     int(v) for v in Verdict)

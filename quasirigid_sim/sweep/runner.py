@@ -30,44 +30,17 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..core import summary as S
 from ..core.batch import Bodies, default_workers, run_batch
 from ..core.dop853 import SolverStatus
 from ..core.integrator import failure_reason
+from ..core.layout import N_SUMMARY, S_STATUS, SUMMARY
 from ..core.parameters import ParameterError
 from ..core.summary import TailFit, Verdict
 from ..progress import Progress
 from .spec import SweepSpec, parse_spec
 
-#: scalar summary variables: (name, summary column, dtype, units, long_name)
-SCALAR_VARIABLES = (
-    ("verdict", S.S_VERDICT, "int8", "1", "outcome of the run at t_end"),
-    ("status", S.S_STATUS, "int8", "1", "solver status (0 = ok; see status_reason)"),
-    ("flips", S.S_FLIPS, "int64", "1", "number of flips of e2 (hysteresis on e2.S_hat)"),
-    ("first_flip_time", S.S_FIRST_FLIP, "float64", "time", "time of the first flip"),
-    ("last_flip_time", S.S_LAST_FLIP, "float64", "time", "time of the last flip"),
-    ("relaxation_time", S.S_RELAXATION_TIME, "float64", "time",
-     "time from which the precession angle stayed below the relaxed angle"),
-    ("final_precession_angle", S.S_PRECESSION_ANGLE, "float64", "rad", "angle between +-e1 and S at t_end"),
-    ("final_precession_amplitude", S.S_PRECESSION_AMPLITUDE, "float64", "1",
-     "sine of the largest e1-S angle on the osculating polhode at t_end (NaN off the major axis)"),
-    ("tail_rate", S.S_TAIL_RATE, "float64", "1/time",
-     "fitted exponential decay rate of the precession amplitude on the way to the major axis"),
-    ("tail_fit", S.S_TAIL_FIT, "int8", "1", "whether tail_rate was fitted, and if not why"),
-    ("K_rot", S.S_K_ROT, "float64", "energy", "rotational kinetic energy at t_end"),
-    ("K_dil", S.S_K_DIL, "float64", "energy", "dilational kinetic energy at t_end"),
-    ("V_el", S.S_V_EL, "float64", "energy", "elastic energy at t_end"),
-    ("E_dissipated_diffusion", S.S_E_DIFFUSION, "float64", "energy",
-     "energy dissipated by orientational diffusion, 0..t_end"),
-    ("E_dissipated_friction", S.S_E_FRICTION, "float64", "energy",
-     "energy dissipated by dilational friction, 0..t_end"),
-    ("steps", S.S_STEPS, "int64", "1", "accepted integrator steps"),
-    ("evaluations", S.S_NFEV, "int64", "1", "right-hand-side evaluations"),
-)
-VECTOR_VARIABLES = (
-    ("M_final", S.S_MOMENTS_0, "moment", "central moments M at t_end"),
-    ("I_final", S.S_INERTIA_0, "moment", "principal moments of inertia I at t_end"),
-)
+#: the Dataset's summary variables: the summary row's stored fields (scalars, and vectors along ``axis``)
+VARIABLES = tuple(f for f in SUMMARY.fields if f.stored)
 FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "status": SolverStatus}
 REASON_WIDTH = 120
 #: name of a key zarr's LocalStore was still writing (``Path.with_suffix(f".{uuid4().hex}.partial")``)
@@ -114,14 +87,14 @@ def _block_dataset(spec: SweepSpec, rows: np.ndarray, shape: tuple[int, ...]) ->
 
     dims = spec.dims
     data = {}
-    for name, col, dtype, *_ in SCALAR_VARIABLES:
-        values = rows[:, col]
-        if dtype != "float64":
+    for field in VARIABLES:
+        values = rows[:, SUMMARY.slice(field.name)]
+        if field.dtype != "float64":
             values = np.where(np.isnan(values), 0, values)
-        data[name] = (dims, values.astype(dtype).reshape(shape))
-    for name, col, *_ in VECTOR_VARIABLES:
-        data[name] = ((*dims, "axis"), rows[:, col:col + 3].reshape(*shape, 3))
-    data["status_reason"] = (dims, _reasons(rows[:, S.S_STATUS].astype(int)).reshape(shape))
+        values = values.astype(field.dtype)
+        data[field.name] = ((dims, values.reshape(shape)) if field.width == 1
+                            else ((*dims, "axis"), values.reshape(*shape, field.width)))
+    data["status_reason"] = (dims, _reasons(rows[:, S_STATUS].astype(int)).reshape(shape))
     return xr.Dataset(data)
 
 
@@ -129,15 +102,13 @@ def template(spec: SweepSpec) -> Any:
     """The empty Dataset of a sweep: coordinates, attributes, NaN/zero data."""
 
     shape = spec.shape
-    rows = np.full((spec.size, S.N_SUMMARY), np.nan)
-    rows[:, S.S_STATUS] = 0
+    rows = np.full((spec.size, N_SUMMARY), np.nan)
+    rows[:, S_STATUS] = 0
     ds = _block_dataset(spec, rows, shape)
     ds["completed"] = (spec.dims, np.zeros(shape, dtype="int8"))
     ds["completed"].attrs.update(long_name="1 where the point has been computed", units="1")
-    for name, _, _, units, long_name in SCALAR_VARIABLES:
-        ds[name].attrs.update(units=units, long_name=long_name)
-    for name, _, units, long_name in VECTOR_VARIABLES:
-        ds[name].attrs.update(units=units, long_name=long_name)
+    for field in VARIABLES:
+        ds[field.name].attrs.update(units=field.units, long_name=field.long_name)
     ds["status_reason"].attrs.update(long_name="why the solver stopped early (empty if status = 0)")
     for name, enum_type in FLAGS.items():
         ds[name].attrs.update(flag_values=np.array([int(v) for v in enum_type], dtype="int8"),
