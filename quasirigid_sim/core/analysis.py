@@ -22,7 +22,7 @@ import numpy as np
 
 from . import summary as kernels
 from .dop853 import SolverStatus
-from .equations import pack_parameters
+from .equations import pack_parameters, principal_inertia
 from .layout import N_SUMMARY, SUMMARY
 from .summary import DetectorSettings, TailFit, Verdict
 from .trajectory import Trajectory
@@ -242,10 +242,10 @@ def centrifugal_equilibrium(params, tol: float = 1e-14) -> tuple[np.ndarray, flo
     s = float(np.linalg.norm(params.angular_momentum))
     moments = rest.copy()
     for _ in range(10_000):
-        omega = s / (4.0 * (moments[1] + moments[2]))
+        omega = s / principal_inertia(*moments)[0]
         new = rest + 2.0 * params.sigma * omega**2 * np.array([0.0, 1.0, 1.0])
         if np.max(np.abs(new - moments)) < tol:
-            return new, s / (4.0 * (new[1] + new[2]))
+            return new, s / principal_inertia(*new)[0]
         moments = new
     raise RuntimeError("centrifugal fixed point did not converge")
 
@@ -261,7 +261,7 @@ def linear_tail_rate(params) -> float:
     I and d₂, d₃ only: not on d₁, γ, nor (but through I) Σ.
     """
     moments, _ = centrifugal_equilibrium(params)
-    inertia = 4.0 * (moments.sum() - moments)
+    inertia = np.array(principal_inertia(*moments))
     s = float(np.linalg.norm(params.angular_momentum))
     d = np.zeros(3) if params.rigid else params.d
     a = 1.0 / inertia[1] - 1.0 / inertia[0]

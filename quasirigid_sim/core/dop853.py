@@ -18,7 +18,7 @@ import numpy as np
 
 from . import dop853_tables as tables
 from ._compiled import inline_kernel, kernel
-from .equations import rhs
+from .equations import quaternion_norm, rhs
 from .layout import N_STATE, P_MOMENT_LIMIT, SHAPE_0
 
 N_STAGES = tables.N_STAGES
@@ -192,7 +192,7 @@ def dense_eval(F, y, x, out):  # pragma: no cover - compiled
             else:
                 val *= 1.0 - x
         out[k] = val + y[k]
-    qn = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
+    qn = quaternion_norm(out)
     for k in range(4):
         out[k] /= qn
 
@@ -204,7 +204,7 @@ def accept(y, f, y_new, K, p):  # pragma: no cover - compiled
     Returns OK, NONFINITE or MOMENTS_UNBOUNDED for the new state.
     """
     n = y.size
-    qn = np.sqrt(y_new[0] ** 2 + y_new[1] ** 2 + y_new[2] ** 2 + y_new[3] ** 2)
+    qn = quaternion_norm(y_new)
     for k in range(n):
         y[k] = y_new[k]
         f[k] = K[N_STAGES, k]

@@ -92,11 +92,38 @@ def quaternion_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     return np.array([np.cos(half), *(k * np.asarray(rotvec, dtype=float))])
 
 
+# --- physics helpers shared by the kernels -------------------------------------
+# Plain kernels, not inline_kernel: LLVM inlines them and rhs compiles to the same
+# machine code as with the formulas written out (201 instructions, no call). Inlined at
+# numba-IR level, a helper that takes arrays brings reference-count calls on them
+# (rhs: 300 instructions, 8 calls; derived over 6001 samples 3× slower).
+
+@kernel
+def quaternion_norm(q):  # pragma: no cover - compiled
+    """|q| of the quaternion (w, x, y, z) in q[0:4] (a state, a sample or a derived row)."""
+    return np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+
+
+@kernel
+def current_moments(y, p):  # pragma: no cover - compiled
+    """M_α of state ``y``: r_α², or M^rest in Euler's rigid limit (p[P_RIGID])."""
+    if p[P_RIGID] != 0.0:
+        return p[P_REST], p[P_REST + 1], p[P_REST + 2]
+    return y[SHAPE_0] * y[SHAPE_0], y[SHAPE_0 + 1] * y[SHAPE_0 + 1], y[SHAPE_0 + 2] * y[SHAPE_0 + 2]
+
+
+@kernel
+def principal_inertia(m0, m1, m2):  # pragma: no cover - compiled
+    """Principal moments of inertia I_α = 4 (M₁ + M₂ + M₃ − M_α) from the central moments."""
+    trace = m0 + m1 + m2
+    return 4.0 * (trace - m0), 4.0 * (trace - m1), 4.0 * (trace - m2)
+
+
 @kernel
 def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """dy/dt of the dissipative (or, with p[P_RIGID], Euler's rigid) equations."""
     w, x, yq, z = y[0], y[1], y[2], y[3]
-    norm = np.sqrt(w * w + x * x + yq * yq + z * z)
+    norm = quaternion_norm(y)
     wn, xn, yn, zn = w / norm, x / norm, yq / norm, z / norm
     s0, s1, s2 = p[P_S], p[P_S + 1], p[P_S + 2]
     # s = Qᵀ S: rotate S by the conjugate quaternion (u → −u)
@@ -109,12 +136,8 @@ def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no co
     b2 = s2 + wn * tz + (ux * ty - uy * tx)
 
     rigid = p[P_RIGID] != 0.0
-    if rigid:
-        m0, m1, m2 = p[P_REST], p[P_REST + 1], p[P_REST + 2]
-    else:
-        m0, m1, m2 = y[SHAPE_0] ** 2, y[SHAPE_0 + 1] ** 2, y[SHAPE_0 + 2] ** 2
-    trace = m0 + m1 + m2
-    i0, i1, i2 = 4.0 * (trace - m0), 4.0 * (trace - m1), 4.0 * (trace - m2)
+    m0, m1, m2 = current_moments(y, p)
+    i0, i1, i2 = principal_inertia(m0, m1, m2)
     o0, o1, o2 = b0 / i0, b1 / i1, b2 / i2          # Ω_p
     c0 = o1 * b2 - o2 * b1                          # Ω_p × s = R (Ω × S)
     c1 = o2 * b0 - o0 * b2
@@ -166,7 +189,7 @@ def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - 
     for k in range(n):
         y = ys[k]
         o = out[k]
-        norm = np.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
+        norm = quaternion_norm(y)
         w, x, yy, z = y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm
         o[D_QUAT_0], o[D_QUAT_0 + 1], o[D_QUAT_0 + 2], o[D_QUAT_0 + 3] = w, x, yy, z
         # Q (body → lab), row-major; column α is e_α in the lab frame
@@ -175,22 +198,16 @@ def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - 
         q[3], q[4], q[5] = 2 * (x * yy + w * z), 1 - 2 * (x * x + z * z), 2 * (yy * z - w * x)
         q[6], q[7], q[8] = 2 * (x * z - w * yy), 2 * (yy * z + w * x), 1 - 2 * (x * x + yy * yy)
         moments = o[D_MOMENTS_0:D_MOMENTS_0 + 3]
-        trace = 0.0
+        moments[0], moments[1], moments[2] = current_moments(y, p)
         for a in range(3):
-            if rigid:
-                moments[a] = p[P_REST + a]
-                o[D_PI_0 + a] = 0.0
-            else:
-                moments[a] = y[SHAPE_0 + a] ** 2
-                o[D_PI_0 + a] = 2.0 * y[SHAPE_0 + a] * y[SHAPE_RATE_0 + a]
-            trace += moments[a]
+            o[D_PI_0 + a] = 0.0 if rigid else 2.0 * y[SHAPE_0 + a] * y[SHAPE_RATE_0 + a]
         inertia = o[D_INERTIA_0:D_INERTIA_0 + 3]
+        inertia[0], inertia[1], inertia[2] = principal_inertia(moments[0], moments[1], moments[2])
         s = o[D_S_BODY_0:D_S_BODY_0 + 3]
         spin = o[D_SPIN_BODY_0:D_SPIN_BODY_0 + 3]
         body_angular_momentum(w, x, yy, z, S, s)
         k_rot = 0.0
         for a in range(3):
-            inertia[a] = 4.0 * (trace - moments[a])
             spin[a] = s[a] / inertia[a]                                  # Ω_p
             k_rot += 0.5 * s[a] * spin[a]
         c0 = spin[1] * s[2] - spin[2] * s[1]                              # Ω_p × s

@@ -32,7 +32,7 @@ import numpy as np
 
 from ._compiled import kernel
 from .dop853 import MAX_STEPS
-from .equations import body_angular_momentum, derived
+from .equations import body_angular_momentum, current_moments, derived, principal_inertia, quaternion_norm
 from .layout import (
     D_K_DIL,
     D_K_ROT,
@@ -61,8 +61,6 @@ from .layout import (
     O_X_FIRST,
     O_X_LAST,
     O_ZC,
-    P_REST,
-    P_RIGID,
     P_S,
     S_E_DIFFUSION,
     S_E_FRICTION,
@@ -84,7 +82,6 @@ from .layout import (
     S_TAIL_RATE,
     S_V_EL,
     S_VERDICT,
-    SHAPE_0,
 )
 
 
@@ -164,18 +161,14 @@ def init_observer(o):  # pragma: no cover - compiled
 @kernel
 def _alignment(y, p, n, inertia):  # pragma: no cover - compiled
     """e_α·Ŝ into ``n`` and I_α into ``inertia`` for state ``y``."""
-    norm = np.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
+    norm = quaternion_norm(y)
     S = p[P_S:P_S + 3]
     body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm, S, n)
     s_norm = np.sqrt(S[0] * S[0] + S[1] * S[1] + S[2] * S[2])
-    trace = 0.0
     for a in range(3):
         n[a] /= s_norm
-        m = p[P_REST + a] if p[P_RIGID] != 0.0 else y[SHAPE_0 + a] ** 2
-        inertia[a] = m
-        trace += m
-    for a in range(3):
-        inertia[a] = 4.0 * (trace - inertia[a])
+    m0, m1, m2 = current_moments(y, p)
+    inertia[0], inertia[1], inertia[2] = principal_inertia(m0, m1, m2)
 
 
 @kernel
@@ -324,8 +317,8 @@ def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - comp
     out[S_TAIL_RATE] = rate
     out[S_TAIL_FIT] = fit
     d = derived(np.ascontiguousarray(y).reshape(1, y.size), p)[0]
+    out[S_MOMENTS_0], out[S_MOMENTS_0 + 1], out[S_MOMENTS_0 + 2] = current_moments(y, p)
     for a in range(3):
-        out[S_MOMENTS_0 + a] = p[P_REST + a] if p[P_RIGID] != 0.0 else y[SHAPE_0 + a] ** 2
         out[S_INERTIA_0 + a] = inertia[a]
     out[S_K_ROT] = d[D_K_ROT]
     out[S_K_DIL] = d[D_K_DIL]
