@@ -120,21 +120,27 @@ def principal_inertia(m0, m1, m2):  # pragma: no cover - compiled
 
 
 @kernel
+def body_angular_momentum(w, x, y, z, s0, s1, s2):  # pragma: no cover - compiled
+    """s = Qᵀ S for the unit quaternion (w, x, y, z) of Q: S rotated by the conjugate quaternion.
+
+    v' = v + 2w (u × v) + 2 u × (u × v) with u = −(x, y, z): fewer operations than
+    building Qᵀ, and the one formula rhs, derived and the summary all use.
+    """
+    ux, uy, uz = -x, -y, -z
+    tx = 2.0 * (uy * s2 - uz * s1)
+    ty = 2.0 * (uz * s0 - ux * s2)
+    tz = 2.0 * (ux * s1 - uy * s0)
+    return (s0 + w * tx + (uy * tz - uz * ty),
+            s1 + w * ty + (uz * tx - ux * tz),
+            s2 + w * tz + (ux * ty - uy * tx))
+
+
+@kernel
 def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """dy/dt of the dissipative (or, with p[P_RIGID], Euler's rigid) equations."""
     w, x, yq, z = y[0], y[1], y[2], y[3]
     norm = quaternion_norm(y)
-    wn, xn, yn, zn = w / norm, x / norm, yq / norm, z / norm
-    s0, s1, s2 = p[P_S], p[P_S + 1], p[P_S + 2]
-    # s = Qᵀ S: rotate S by the conjugate quaternion (u → −u)
-    ux, uy, uz = -xn, -yn, -zn
-    tx = 2.0 * (uy * s2 - uz * s1)
-    ty = 2.0 * (uz * s0 - ux * s2)
-    tz = 2.0 * (ux * s1 - uy * s0)
-    b0 = s0 + wn * tx + (uy * tz - uz * ty)
-    b1 = s1 + wn * ty + (uz * tx - ux * tz)
-    b2 = s2 + wn * tz + (ux * ty - uy * tx)
-
+    b0, b1, b2 = body_angular_momentum(w / norm, x / norm, yq / norm, z / norm, p[P_S], p[P_S + 1], p[P_S + 2])
     rigid = p[P_RIGID] != 0.0
     m0, m1, m2 = current_moments(y, p)
     i0, i1, i2 = principal_inertia(m0, m1, m2)
@@ -171,15 +177,6 @@ def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no co
 # --- derived quantities of samples (compiled, one pass) ---------------------
 
 @kernel
-def body_angular_momentum(w: float, x: float, y: float, z: float, S: np.ndarray,
-                          out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """s = Qᵀ S for the unit quaternion (w, x, y, z): the columns of Q dotted with S."""
-    out[0] = (1 - 2 * (y * y + z * z)) * S[0] + 2 * (x * y + w * z) * S[1] + 2 * (x * z - w * y) * S[2]
-    out[1] = 2 * (x * y - w * z) * S[0] + (1 - 2 * (x * x + z * z)) * S[1] + 2 * (y * z + w * x) * S[2]
-    out[2] = 2 * (x * z + w * y) * S[0] + 2 * (y * z - w * x) * S[1] + (1 - 2 * (x * x + y * y)) * S[2]
-
-
-@kernel
 def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Physical quantities of each state row of ``ys`` (n, N_STATE) → (n, N_DERIVED)."""
     n = ys.shape[0]
@@ -205,7 +202,7 @@ def derived(ys: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - 
         inertia[0], inertia[1], inertia[2] = principal_inertia(moments[0], moments[1], moments[2])
         s = o[D_S_BODY_0:D_S_BODY_0 + 3]
         spin = o[D_SPIN_BODY_0:D_SPIN_BODY_0 + 3]
-        body_angular_momentum(w, x, yy, z, S, s)
+        s[0], s[1], s[2] = body_angular_momentum(w, x, yy, z, S[0], S[1], S[2])
         k_rot = 0.0
         for a in range(3):
             spin[a] = s[a] / inertia[a]                                  # Ω_p

@@ -163,7 +163,7 @@ def _alignment(y, p, n, inertia):  # pragma: no cover - compiled
     """e_α·Ŝ into ``n`` and I_α into ``inertia`` for state ``y``."""
     norm = quaternion_norm(y)
     S = p[P_S:P_S + 3]
-    body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm, S, n)
+    n[0], n[1], n[2] = body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm, S[0], S[1], S[2])
     s_norm = np.sqrt(S[0] * S[0] + S[1] * S[1] + S[2] * S[2])
     for a in range(3):
         n[a] /= s_norm
