@@ -94,6 +94,48 @@ def _combine(y, h, K, weights, rows, out):  # pragma: no cover - compiled
         out[k] = y[k] + h * acc
 
 
+# The step is split where scipy splits it: error norm and step factor apart, the stages
+# (scipy's rk_step) left in the step's loop. The stages as a function of their own cost
+# simulate() 1.4 % more instructions (callgrind) and ≈ 6 % more time; as here (error_norm
+# inlined at numba-IR level, step_factor inlined by LLVM) the count is unchanged.
+
+@inline_kernel
+def error_norm(y, y_new, K, h_abs, rtol, atol):  # pragma: no cover - compiled
+    """The step's error estimate relative to the tolerances (scipy's ``DOP853._estimate_error_norm``):
+    the 5th-order estimate corrected by the 3rd-order one, RMS over the components; < 1 passes."""
+    n = y.size
+    err5 = 0.0
+    err3 = 0.0
+    for k in range(n):
+        sc = atol + max(abs(y[k]), abs(y_new[k])) * rtol
+        e5 = 0.0
+        e3 = 0.0
+        for j in range(N_STAGES + 1):
+            e5 += K[j, k] * E5[j]
+            e3 += K[j, k] * E3[j]
+        err5 += (e5 / sc) ** 2
+        err3 += (e3 / sc) ** 2
+    if err5 == 0.0 and err3 == 0.0:
+        return 0.0
+    return h_abs * err5 / np.sqrt((err5 + 0.01 * err3) * n)
+
+
+@kernel
+def step_factor(error, step_rejected):  # pragma: no cover - compiled
+    """Factor of the next step size after an error estimate (scipy's DOP853 controller).
+
+    Passed (error < 1): grow by SAFETY·error^(−1/8), at most MAX_FACTOR, and not at all
+    right after a rejection. Failed: shrink, at most to MIN_FACTOR. A non-finite error
+    (a stage left the domain: a zero inertia, an overflow) shrinks as for a large one.
+    """
+    if not np.isfinite(error):
+        return MIN_FACTOR
+    if error < 1.0:
+        factor = MAX_FACTOR if error == 0.0 else min(MAX_FACTOR, SAFETY * error ** ERROR_EXPONENT)
+        return min(1.0, factor) if step_rejected else factor
+    return max(MIN_FACTOR, SAFETY * error ** ERROR_EXPONENT)
+
+
 @kernel
 def step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy):  # pragma: no cover - compiled
     """Try steps from (t, y) until one is accepted (at most to ``t_bound``).
@@ -102,19 +144,16 @@ def step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy):  # pragma: 
     N_STAGES = f(y_new)). Returns (status, t_new, h, h_abs_next, nfev): status
     OK or STEP_TOO_SMALL; ``h`` is the step taken.
     """
-    n = y.size
     nfev = 0
     step_rejected = False
     while True:
         min_step = 10.0 * np.abs(np.nextafter(t, np.inf) - t)
         if not h_abs >= min_step:  # also catches a NaN step
             return STEP_TOO_SMALL, t, 0.0, h_abs, nfev
-        t_new = t + h_abs
-        if t_new > t_bound:
-            t_new = t_bound
+        t_new = min(t + h_abs, t_bound)
         h = t_new - t
         h_abs = abs(h)
-        K[0, :] = f
+        K[0, :] = f                   # the stages (scipy's rk_step); row N_STAGES is f(y_new)
         for s in range(1, N_STAGES):
             _combine(y, h, K, A[s], s, arg)
             rhs(arg, p, dy)
@@ -123,36 +162,11 @@ def step(y, f, t, h_abs, t_bound, p, rtol, atol, K, y_new, arg, dy):  # pragma: 
         rhs(y_new, p, dy)
         K[N_STAGES, :] = dy
         nfev += N_STAGES
-        # error estimate (scipy's DOP853._estimate_error_norm)
-        err5 = 0.0
-        err3 = 0.0
-        for k in range(n):
-            sc = atol + max(abs(y[k]), abs(y_new[k])) * rtol
-            e5 = 0.0
-            e3 = 0.0
-            for j in range(N_STAGES + 1):
-                e5 += K[j, k] * E5[j]
-                e3 += K[j, k] * E3[j]
-            err5 += (e5 / sc) ** 2
-            err3 += (e3 / sc) ** 2
-        if err5 == 0.0 and err3 == 0.0:
-            error_norm = 0.0
-        else:
-            error_norm = h_abs * err5 / np.sqrt((err5 + 0.01 * err3) * n)
-        if not np.isfinite(error_norm):
-            # a stage left the domain (a zero inertia, an overflow): shrink as for a large error
-            h_abs *= MIN_FACTOR
-            step_rejected = True
-            continue
-        if error_norm < 1.0:
-            if error_norm == 0.0:
-                factor = MAX_FACTOR
-            else:
-                factor = min(MAX_FACTOR, SAFETY * error_norm ** ERROR_EXPONENT)
-            if step_rejected:
-                factor = min(1.0, factor)
+        error = error_norm(y, y_new, K, h_abs, rtol, atol)
+        factor = step_factor(error, step_rejected)
+        if error < 1.0:
             return OK, t_new, h, h_abs * factor, nfev
-        h_abs *= max(MIN_FACTOR, SAFETY * error_norm ** ERROR_EXPONENT)
+        h_abs *= factor
         step_rejected = True
 
 

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from ._compiled import kernel
+from ._compiled import inline_kernel, kernel
 from .dop853 import MAX_STEPS
 from .equations import body_angular_momentum, current_moments, derived, principal_inertia, quaternion_norm
 from .layout import (
@@ -192,16 +192,12 @@ def polhode(n, inertia):  # pragma: no cover - compiled
     return np.nan, e2_amplitude, False
 
 
-@kernel
-def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
-    """Feed the sample (t, y) to the observer state ``o`` (settings ``g``).
+# observe's three parts, inlined at numba-IR level: compiled apart, the calls cost the
+# batch 0.9 % more instructions (callgrind), inlined 0.3 %.
 
-    ``n`` and ``inertia`` are scratch triples (allocated once per run, not per sample).
-    """
-    _alignment(y, p, n, inertia)
-    x = n[1]
-    angle = np.arccos(min(abs(n[0]), 1.0))
-    # flips: hysteresis on e₂·Ŝ, timed at the last zero crossing (EventDetector.update)
+@inline_kernel
+def _observe_flip(o, t, x, threshold):  # pragma: no cover - compiled
+    """Flips: hysteresis on x = e₂·Ŝ, timed at the last zero crossing (EventDetector.update)."""
     if o[O_HAS_LAST] != 0.0:
         x0 = o[O_LAST_X]
         if (x0 > 0) != (x > 0) and x0 != x:
@@ -210,8 +206,7 @@ def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
     o[O_HAS_LAST] = 1.0
     o[O_LAST_T] = t
     o[O_LAST_X] = x
-    thr = g[G_FLIP]
-    pole = 1.0 if x > thr else (-1.0 if x < -thr else 0.0)
+    pole = 1.0 if x > threshold else (-1.0 if x < -threshold else 0.0)
     if pole != 0.0:
         if o[O_POLE] != 0.0 and pole != o[O_POLE]:
             when = o[O_ZC] if o[O_HAS_ZC] != 0.0 else t
@@ -220,7 +215,11 @@ def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
                 o[O_FIRST_FLIP] = when
             o[O_LAST_FLIP] = when
         o[O_POLE] = pole
-    # relaxation: below the angle, held
+
+
+@inline_kernel
+def _observe_relaxation(o, t, angle, g):  # pragma: no cover - compiled
+    """Relaxation: the precession angle below relaxed_angle, held for hold_time."""
     if angle < g[G_RELAXED_ANGLE]:
         if o[O_HAS_BELOW] == 0.0:
             o[O_BELOW] = t
@@ -230,8 +229,11 @@ def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
     else:
         o[O_HAS_BELOW] = 0.0
         o[O_RELAXED] = 0.0
-    # tail fit on ln(amplitude)
-    amplitude, _, _ = polhode(n, inertia)
+
+
+@inline_kernel
+def _observe_tail(o, t, amplitude, g):  # pragma: no cover - compiled
+    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max]."""
     if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
         o[O_FIT] = FIT_IDLE
         o[O_N] = 0.0
@@ -258,6 +260,19 @@ def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
 
 
 @kernel
+def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
+    """Feed the sample (t, y) to the observer state ``o`` (settings ``g``).
+
+    ``n`` and ``inertia`` are scratch triples (allocated once per run, not per sample).
+    """
+    _alignment(y, p, n, inertia)
+    _observe_flip(o, t, n[1], g[G_FLIP])
+    _observe_relaxation(o, t, np.arccos(min(abs(n[0]), 1.0)), g)
+    amplitude, _, _ = polhode(n, inertia)
+    _observe_tail(o, t, amplitude, g)
+
+
+@kernel
 def observe_all(o, ts, ys, p, g):  # pragma: no cover - compiled
     """Feed every sample of a stored run."""
     n = np.empty(3)
@@ -267,55 +282,58 @@ def observe_all(o, ts, ys, p, g):  # pragma: no cover - compiled
 
 
 @kernel
-def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - compiled
-    """The summary row of a run that ended at (t, y) with solver ``status``."""
-    n = np.empty(3)
-    inertia = np.empty(3)
-    _alignment(y, p, n, inertia)
-    amplitude, e2_amplitude, about_major = polhode(n, inertia)
+def _verdict(o, t, n, g, status, e2_amplitude, about_major):  # pragma: no cover - compiled
+    """The Verdict (as int) of a run that ended at t with unit angular momentum ``n`` (README, "Verdicts")."""
+    if status == MAX_STEPS:
+        return _V_UNFINISHED
+    if status != 0:
+        return _V_BLEW_UP
+    if o[O_RELAXED] != 0.0:
+        return _V_RELAXED
     flips = o[O_FLIPS]
     if flips >= 2.0:
         interval = (o[O_LAST_FLIP] - o[O_FIRST_FLIP]) / (flips - 1.0)
     else:
         interval = o[O_FIRST_FLIP]
     recent = flips > 0 and t - o[O_LAST_FLIP] <= max(g[G_HOLD], 2.0 * interval, t / 3.0)
-    crossing = e2_amplitude > g[G_FLIP] or abs(n[1]) > g[G_FLIP]
-    if status == MAX_STEPS:
-        verdict = _V_UNFINISHED
-    elif status != 0:
-        verdict = _V_BLEW_UP
-    elif o[O_RELAXED] != 0.0:
-        verdict = _V_RELAXED
-    elif flips > 0 and (recent or e2_amplitude > g[G_FLIP]):
-        verdict = _V_FLIPPING
-    elif flips == 0 and crossing:
-        verdict = _V_INTERMEDIATE
-    elif about_major or (np.isnan(e2_amplitude) and abs(n[0]) > np.sqrt(0.5)):
-        verdict = _V_PRECESSING
-    else:
-        verdict = _V_MINOR
-    out[S_VERDICT] = verdict
+    if flips > 0 and (recent or e2_amplitude > g[G_FLIP]):
+        return _V_FLIPPING
+    if flips == 0 and (e2_amplitude > g[G_FLIP] or abs(n[1]) > g[G_FLIP]):
+        return _V_INTERMEDIATE
+    if about_major or (np.isnan(e2_amplitude) and abs(n[0]) > np.sqrt(0.5)):
+        return _V_PRECESSING
+    return _V_MINOR
+
+
+@kernel
+def _tail_rate(o, amplitude, g):  # pragma: no cover - compiled
+    """(rate, TailFit as int): the slope of the least-squares fit, if it spans enough samples and e-foldings."""
+    count = o[O_N]
+    if count == 0.0:
+        # ended above the window (or off the major axis), or never inside it
+        return np.nan, (_F_NOT_RELAXING if not amplitude <= g[G_FIT_MAX] else _F_NOT_REACHED)
+    if count < g[G_FIT_SAMPLES] or o[O_X_FIRST] - o[O_X_LAST] < g[G_FIT_EFOLDS]:
+        return np.nan, _F_TOO_SHORT
+    denom = count * o[O_STT] - o[O_ST] * o[O_ST]
+    return -(count * o[O_STX] - o[O_ST] * o[O_SX]) / denom, _F_OK
+
+
+@kernel
+def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - compiled
+    """The summary row of a run that ended at (t, y) with solver ``status``."""
+    n = np.empty(3)
+    inertia = np.empty(3)
+    _alignment(y, p, n, inertia)
+    amplitude, e2_amplitude, about_major = polhode(n, inertia)
+    out[S_VERDICT] = _verdict(o, t, n, g, status, e2_amplitude, about_major)
     out[S_STATUS] = status
-    out[S_FLIPS] = flips
+    out[S_FLIPS] = o[O_FLIPS]
     out[S_FIRST_FLIP] = o[O_FIRST_FLIP]
     out[S_LAST_FLIP] = o[O_LAST_FLIP]
     out[S_RELAXATION_TIME] = o[O_BELOW] if o[O_RELAXED] != 0.0 else np.nan
     out[S_PRECESSION_ANGLE] = np.arccos(min(abs(n[0]), 1.0))
     out[S_PRECESSION_AMPLITUDE] = amplitude
-    count = o[O_N]
-    if count == 0.0:
-        # ended above the window (or off the major axis), or never inside it
-        fit = _F_NOT_RELAXING if not amplitude <= g[G_FIT_MAX] else _F_NOT_REACHED
-        rate = np.nan
-    elif count < g[G_FIT_SAMPLES] or o[O_X_FIRST] - o[O_X_LAST] < g[G_FIT_EFOLDS]:
-        fit = _F_TOO_SHORT
-        rate = np.nan
-    else:
-        denom = count * o[O_STT] - o[O_ST] * o[O_ST]
-        rate = -(count * o[O_STX] - o[O_ST] * o[O_SX]) / denom
-        fit = _F_OK
-    out[S_TAIL_RATE] = rate
-    out[S_TAIL_FIT] = fit
+    out[S_TAIL_RATE], out[S_TAIL_FIT] = _tail_rate(o, amplitude, g)
     d = derived(np.ascontiguousarray(y).reshape(1, y.size), p)[0]
     out[S_MOMENTS_0], out[S_MOMENTS_0 + 1], out[S_MOMENTS_0 + 2] = current_moments(y, p)
     for a in range(3):
