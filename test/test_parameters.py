@@ -45,6 +45,7 @@ def test_per_axis_form_overrides_isotropic():
     ({"sigma_axes": [0.1, 0.1]}, "sigma_axes", "3 such numbers"),
     ({"d": True}, "d", "finite number"),
     ({"d": "0.1"}, "d", "finite number"),
+    ({"mass": 10**400}, "mass", "finite number"),          # an int no double holds (YAML reads one)
     ({"rest_moments": [1, -1, 1]}, "rest_moments", "> 0"),
     ({"rest_moments": [1, 1]}, "rest_moments", "3 finite"),
     ({"box_sides": [1, 0, 1]}, "box_sides", "> 0"),

@@ -69,7 +69,7 @@ def test_grid_dataset_follows_the_contract_and_matches_single_runs(tmp_path):
     assert ds.attrs["quasirigid_sim_version"] and "case_e" in ds.attrs["spec"]
     assert (ds["completed"] == 1).all() and (ds["status"] == 0).all()
     # one point against a single run with the same parameters
-    params = SimParameters(d=0.3, gamma=0.5, initial_rotvec=[np.pi / 2, 0, 0.01])
+    params = SimParameters(d=0.3, gamma=0.5)
     single = simulate(params, 90.0, 0.05).summary()
     point = ds.sel(d=0.3, gamma=0.5)
     assert meanings[int(point.verdict)] == single.verdict
@@ -107,6 +107,10 @@ def test_random_design_has_a_sample_dimension_and_reproduces_with_its_seed(tmp_p
     ({"samples": {"n": 5, "ranges": {"gamma": [0.5, 0.1]}}}, "samples.ranges.gamma"),
     ({"axes": {"d": [0.1]}, "thresholds": {"hold": 3}}, "thresholds.hold"),
     ({"axes": {"d": [0.1]}, "colour": 1}, "colour"),
+    ({"axes": {"d": [10**400]}}, "axes.d"),
+    ({"axes": {"d": [0.1]}, "chunk": 2.0}, "chunk"),
+    ({"axes": {"d": [0.1]}, "thresholds": {"fit_min_samples": 2.5}}, "thresholds.fit_min_samples"),
+    ({"samples": {"n": 5, "seed": -1, "ranges": {"d": [0, 1]}}}, "samples.seed"),
 ])
 def test_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, capsys, spec, key):
     with pytest.raises(SpecError, match=f"'{key}'"):

@@ -43,21 +43,30 @@ class ConfigError(ParameterError):
     """A parameter file cannot be read or has the wrong shape."""
 
 
-def read_parameter_file(path: str | Path) -> dict[str, Any]:
-    """Flat ``ros__parameters`` mapping of the first node entry of a file."""
+def read_yaml(path: str | Path, name: str = "config") -> Any:
+    """The YAML document of a file, by ROS's number rules (parameter files and sweep specs).
+
+    A file that cannot be read, is not UTF-8 or is not valid YAML raises
+    :class:`ConfigError` naming ``name``, the path and what was wrong (with the line).
+    """
     try:
         text = Path(path).read_bytes().decode("utf-8")
     except OSError as err:
-        raise ConfigError("config", str(path), f"a readable YAML file ({err.strerror})") from None
+        raise ConfigError(name, str(path), f"a readable YAML file ({err.strerror})") from None
     except UnicodeDecodeError:
-        raise ConfigError("config", str(path), "a UTF-8 text file") from None
+        raise ConfigError(name, str(path), "a UTF-8 text file") from None
     try:
-        doc = load_yaml(text)
+        return load_yaml(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
         problem = getattr(err, "problem", None) or "syntax error"
-        raise ConfigError("config", str(path), f"valid YAML: {problem}{where}") from None
+        raise ConfigError(name, str(path), f"valid YAML: {problem}{where}") from None
+
+
+def read_parameter_file(path: str | Path) -> dict[str, Any]:
+    """Flat ``ros__parameters`` mapping of the first node entry of a file."""
+    doc = read_yaml(path)
     shape = "a mapping '<node or /**>: {ros__parameters: {...}}'"
     if not isinstance(doc, Mapping) or not doc:
         raise ConfigError("config", str(path), shape)

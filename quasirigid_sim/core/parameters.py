@@ -67,7 +67,10 @@ def finite_number(name: str, value: Any, allowed: str) -> float:
     """``value`` as a float if it is a finite real number (not a bool), else ParameterError naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ParameterError(name, value, allowed)
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:   # an integer beyond the doubles (YAML reads 1 followed by 400 zeros as one)
+        raise ParameterError(name, value, allowed) from None
     if not math.isfinite(x):
         raise ParameterError(name, value, allowed)
     return x

@@ -27,8 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from ..core.config import ConfigError, preset_path, read_parameter_file, split_parameters
-from ..core.parameters import ParameterError, SimParameters, box_sides_of_moments, rest_moments_of_box
+from ..core.config import ConfigError, preset_path, read_parameter_file, read_yaml, split_parameters
+from ..core.parameters import (
+    ParameterError,
+    SimParameters,
+    box_sides_of_moments,
+    finite_number,
+    rest_moments_of_box,
+)
 from ..core.run import DEFAULT_DT_OUT, DEFAULT_T_END, sample_count
 from ..core.summary import DetectorSettings
 
@@ -53,9 +59,17 @@ class SpecError(ValueError):
 
 
 def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise SpecError(key, "a finite number", value)
-    return float(value)
+    try:
+        return finite_number(key, value, "a finite number")
+    except ParameterError:
+        raise SpecError(key, "a finite number", value) from None
+
+
+def _integer(key: str, value: Any, minimum: int, allowed: str | None = None) -> int:
+    """``value`` if it is an integer ≥ ``minimum`` (not a bool, not 3.0), else SpecError naming ``key``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise SpecError(key, allowed or f"an integer ≥ {minimum}", value)
+    return value
 
 
 def _axis_values(name: str, value: Any) -> np.ndarray:
@@ -68,9 +82,7 @@ def _axis_values(name: str, value: Any) -> np.ndarray:
         (kind, args), = value.items()
         if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
             start, stop = _number(key, args[0]), _number(key, args[1])
-            count = args[2]
-            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-                raise SpecError(f"{key}.{kind}", "[start, stop, count] with an integer count ≥ 1", args)
+            count = _integer(f"{key}.{kind}", args[2], 1, "[start, stop, count] with an integer count ≥ 1")
             return (np.linspace if kind == "linspace" else np.logspace)(start, stop, count)
     raise SpecError(key, "a list of numbers, or {linspace: [start, stop, count]} or "
                     "{logspace: [start_exponent, stop_exponent, count]}", value)
@@ -198,7 +210,7 @@ def _settings(raw: Any) -> DetectorSettings:
         if key == "relaxed_angle_deg":
             kwargs["relaxed_angle"] = math.radians(x)
         elif key == "fit_min_samples":
-            kwargs[key] = int(x)
+            kwargs[key] = _integer(f"thresholds.{key}", value, 1)
         else:
             kwargs[key] = x
     return DetectorSettings(**kwargs)
@@ -224,9 +236,7 @@ def parse_spec(raw: Any) -> SweepSpec:
         raise SpecError(f"base.{err.name}", err.allowed, err.value) from None
     base_values = {k: v for k, v in base_values.items() if k in SimParameters.KEYS}
     settings = _settings(raw.get("thresholds"))
-    chunk = raw.get("chunk", DEFAULT_CHUNK)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise SpecError("chunk", "an integer ≥ 1 (points per task and per Zarr chunk)", chunk)
+    chunk = _integer("chunk", raw.get("chunk", DEFAULT_CHUNK), 1, "an integer ≥ 1 (points per task and per Zarr chunk)")
     has_axes, has_samples = "axes" in raw, "samples" in raw
     if has_axes == has_samples:
         raise SpecError("axes", "exactly one of 'axes' (a grid) or 'samples' (a random design)")
@@ -260,11 +270,8 @@ def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tu
     for key in raw:
         if key not in ("n", "seed", "design", "ranges"):
             raise SpecError(f"samples.{key}", "one of n, seed, design, ranges")
-    n, seed = raw.get("n"), raw.get("seed", 0)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise SpecError("samples.n", "an integer ≥ 1", n)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise SpecError("samples.seed", "an integer ≥ 0", seed)
+    n = _integer("samples.n", raw.get("n"), 1)
+    seed = _integer("samples.seed", raw.get("seed", 0), 0)
     kind = raw.get("design", "lhs")
     if kind not in DESIGNS:
         raise SpecError("samples.design", " | ".join(DESIGNS), kind)
@@ -296,20 +303,8 @@ def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tu
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a spec file (YAML)."""
-    import yaml
-
-    from ..core.config import load_yaml
-
     try:
-        text = Path(path).read_bytes().decode("utf-8")
-    except OSError as err:
-        raise SpecError("spec", f"a readable file ({err.strerror})", str(path)) from None
-    except UnicodeDecodeError:
-        raise SpecError("spec", "a UTF-8 text file", str(path)) from None
-    try:
-        raw = load_yaml(text)
-    except yaml.YAMLError as err:
-        where = getattr(err, "problem_mark", None)
-        line = f" (line {where.line + 1})" if where is not None else ""
-        raise SpecError("spec", f"valid YAML{line}", str(path)) from None
+        raw = read_yaml(path, "spec")
+    except ConfigError as err:
+        raise SpecError("spec", err.allowed, str(path)) from None
     return parse_spec(raw)
