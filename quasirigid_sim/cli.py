@@ -8,7 +8,6 @@ exits with status 2.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
@@ -17,7 +16,19 @@ from typing import Any
 from . import __version__
 from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from .core.outputs import check_output
-from .core.parameters import EXACT_SOURCE_ROTVEC, PRESET_TILT, ParameterError, SimParameters
+from .core.parameters import (
+    ATOL_RANGE,
+    EXACT_SOURCE_ROTVEC,
+    PRESET_TILT,
+    RTOL_RANGE,
+    S_NORM_RANGE,
+    SIGMA_MIN,
+    ParameterError,
+    SimParameters,
+    finite_number,
+    number_text,
+    range_text,
+)
 from .core.run import DEFAULT_DT_OUT, DEFAULT_T_END
 from .progress import Progress
 from .sweep.spec import SpecError
@@ -92,6 +103,7 @@ def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str,
 
 
 def _add_model_flags(p: argparse.ArgumentParser) -> None:
+    """The flags of the model, each help with its default and range from the core."""
     g = p.add_argument_group("model (override the config file)")
     g.add_argument("--config", metavar="FILE.yaml",
                    help="ROS 2 parameter file (/**: ros__parameters: ...), e.g. config/case_e.yaml")
@@ -103,14 +115,16 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gamma", type=float, nargs="+", metavar="G",
                    help=f"dilational friction γ ≥ 0: G or G1 G2 G3 (default {_show(DEFAULTS.gamma)})")
     g.add_argument("--sigma", type=float, nargs="+", metavar="S",
-                   help=f"equilibrium covariance Σ > 0 of the moments: S or S1 S2 S3 (default {_show(DEFAULTS.sigma)})")
+                   help=f"equilibrium covariance Σ ≥ {number_text(SIGMA_MIN)} of the moments: S or S1 S2 S3 "
+                        f"(default {_show(DEFAULTS.sigma)})")
     g.add_argument("--rest-moments", type=float, nargs="+", metavar="M",
                    help=f"rest central moments M1 M2 M3 > 0 (default {_show(DEFAULTS.rest_moments)})")
     g.add_argument("--box-sides", type=float, nargs="+", metavar="A",
                    help="rest body as a box with sides A1 A2 A3 (M = m a²/12); overrides --rest-moments")
     g.add_argument("--mass", type=float, help=f"body mass m > 0 (default {DEFAULTS.mass:g})")
     g.add_argument("--angular-momentum", type=float, nargs="+", metavar="S",
-                   help=f"angular momentum S, lab frame, 3 numbers, 1e-100 ≤ |S| ≤ 1e100 "
+                   help=f"angular momentum S, lab frame, 3 numbers, {number_text(S_NORM_RANGE[0])} ≤ |S| ≤ "
+                        f"{number_text(S_NORM_RANGE[1])} "
                         f"(default {_show(DEFAULTS.angular_momentum)})")
     g.add_argument("--initial-rotvec", type=float, nargs="+", metavar="X",
                    help=f"initial rotation vector Λ(0) X Y Z, body→lab (default and presets: "
@@ -118,18 +132,18 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--exact-initial-state", action="store_true",
                    help="the source's Λ(0) = (π/2, 0, 0): e₂ exactly on S, an unstable "
                         "equilibrium whose first flip depends on round-off")
-    g.add_argument("--rtol", type=float, help=f"relative tolerance, 1e-14 … 1e-3 (default {DEFAULTS.rtol:g})")
-    g.add_argument("--atol", type=float, help=f"absolute tolerance, 1e-20 … 1e-3 (default {DEFAULTS.atol:g})")
+    g.add_argument("--rtol", type=float,
+                   help=f"relative tolerance in {range_text(*RTOL_RANGE)} (default {DEFAULTS.rtol:g})")
+    g.add_argument("--atol", type=float,
+                   help=f"absolute tolerance in {range_text(*ATOL_RANGE)} (default {DEFAULTS.atol:g})")
 
 
-def make_parser() -> argparse.ArgumentParser:
-    """The ``quasirigid-sim`` argument parser."""
-    parser = _Parser(prog="quasirigid-sim", description=(
-        "Dissipative Euler equations of a quasi-rigid free body: Dzhanibekov flips "
-        "and precession relaxation (de la Torre & Español)."))
-    parser.add_argument("--version", action="version", version=__version__)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _run_value(values: dict[str, Any], key: str, default: float) -> float:
+    """A run key (t_end, dt_out) of a parameter file; the range is checked with the flags' values."""
+    return finite_number(key, values.get(key, default), "a finite number > 0")
 
+
+def _add_run(sub: Any) -> None:
     run = sub.add_parser("run", help="one offline run with a summary", description=(
         "Integrate t = 0..t_end, print the verdict (flipping / relaxed / blew_up), "
         "flip times, relaxation time, final energies and moments."))
@@ -142,67 +156,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="replace an existing --csv / --mcap file "
                      "(default: refuse it)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-    paper = sub.add_parser("paper", help="the source's five cases (Fig. 2): figure and table",
-                           description="Run the presets case_a … case_e and write fig2.png, "
-                           "cases.md and cases.csv.")
-    paper.add_argument("--out", default="out/paper", metavar="DIR", help="output folder (default out/paper)")
-    paper.add_argument("--t-end", type=float, help="override the presets' end time")
-
-    replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint",
-                            description="Build a rerun recording of the tumbling body, its principal "
-                            "axes and their traces, and the curves of Fig. 2 from an MCAP file "
-                            "written by sim_node, recorder_node or 'run --mcap'.")
-    replay.add_argument("mcap", metavar="FILE.mcap")
-    replay.add_argument("--rrd", metavar="OUT.rrd", help="write a .rrd file (default FILE.rrd)")
-    replay.add_argument("--spawn", action="store_true",
-                        help="also show it in a local rerun viewer bound to 127.0.0.1")
-    replay.add_argument("--until", type=float, metavar="T", help="only simulation times ≤ T")
-    replay.add_argument("--overwrite", action="store_true", help="replace an existing .rrd")
-    recover = sub.add_parser("recover", help="rewrite a recording cut short by a crash as a complete MCAP file",
-                             description="Read every complete record of FILE.mcap (a writer killed "
-                             "mid-recording leaves no summary or index) and write them to OUT.mcap with "
-                             "summary, statistics and chunk indexes, as 'mcap recover' / 'ros2 bag "
-                             "reindex' do. Schemas, channels, metadata and messages are kept as they were.")
-    recover.add_argument("mcap", metavar="FILE.mcap")
-    recover.add_argument("out", metavar="OUT.mcap")
-    recover.add_argument("--overwrite", action="store_true", help="replace an existing OUT.mcap")
-
-    sweep = sub.add_parser("sweep", help="a sweep over parameter space into a Zarr store", description=(
-        "Run every point of SPEC.yaml (a grid or a random design around a base preset) with the "
-        "batched core and write the summaries (verdict, flips, relaxation time, tail rate, final "
-        "state, dissipated energies) as an xarray Dataset to RESULTS.zarr, chunk by chunk. "
-        "Default: every local core, no Dask; --workers N: a Dask LocalCluster; --scheduler: an "
-        "existing Dask cluster."))
-    sweep.add_argument("spec", metavar="SPEC.yaml")
-    sweep.add_argument("--out", required=True, metavar="RESULTS.zarr", help="Zarr store to write")
-    sweep.add_argument("--resume", action="store_true",
-                       help="continue RESULTS.zarr after a crash: skip the chunks already stored")
-    sweep.add_argument("--workers", type=int, metavar="N", help="start a Dask LocalCluster of N processes")
-    sweep.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at tcp://HOST:PORT")
-    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
-    splot = sub.add_parser("sweep-plot", help="maps of a sweep and its tail rate against the linear theory",
-                           description="Relaxation time and tail-rate maps over two grid axes with the "
-                           "verdicts marked, and fitted tail rates against docs/physics.md's theory.")
-    splot.add_argument("store", metavar="RESULTS.zarr")
-    splot.add_argument("--x", required=True, help="grid axis on the x axis (e.g. d)")
-    splot.add_argument("--y", required=True, help="grid axis on the y axis (e.g. gamma)")
-    splot.add_argument("--out", required=True, metavar="PNG")
-
-    shot = sub.add_parser("screenshot", help="headless PNGs of a .rrd at given simulation times",
-                          description="Needs Mesa's Vulkan (scripts/setup_system.sh).")
-    shot.add_argument("rrd", metavar="FILE.rrd")
-    shot.add_argument("--at", type=float, nargs="+", required=True, metavar="T", help="simulation times")
-    shot.add_argument("--out", nargs="+", required=True, metavar="PNG", help="one PNG per time")
-    shot.add_argument("--window-size", default="1280x720", help="WIDTHxHEIGHT (default 1280x720)")
-    return parser
-
-
-def _number(values: dict[str, Any], key: str, default: float) -> float:
-    value = values.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(key, value, "a finite number > 0")
-    return float(value)
+    run.set_defaults(func=cmd_run)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -210,8 +164,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .core.run import check_stored_run, simulate
 
     params, run = build_parameters(args)
-    t_end = args.t_end if args.t_end is not None else _number(run, "t_end", DEFAULT_T_END)
-    dt_out = args.dt_out if args.dt_out is not None else _number(run, "dt_out", DEFAULT_DT_OUT)
+    t_end = args.t_end if args.t_end is not None else _run_value(run, "t_end", DEFAULT_T_END)
+    dt_out = args.dt_out if args.dt_out is not None else _run_value(run, "dt_out", DEFAULT_DT_OUT)
     check_stored_run(t_end, dt_out)  # validate before starting
     if args.csv and args.mcap and Path(args.csv).resolve() == Path(args.mcap).resolve():
         raise ParameterError("mcap", args.mcap, "a path other than --csv")
@@ -236,6 +190,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if result.blow_up else 0
 
 
+def _add_paper(sub: Any) -> None:
+    paper = sub.add_parser("paper", help="the source's five cases (Fig. 2): figure and table",
+                           description="Run the presets case_a … case_e and write fig2.png, "
+                           "cases.md and cases.csv.")
+    paper.add_argument("--out", default="out/paper", metavar="DIR", help="output folder (default out/paper)")
+    paper.add_argument("--t-end", type=float, help="override the presets' end time")
+    paper.set_defaults(func=cmd_paper)
+
+
 def cmd_paper(args: argparse.Namespace) -> int:
     """``quasirigid-sim paper``."""
     from .paper import run_paper
@@ -243,6 +206,20 @@ def cmd_paper(args: argparse.Namespace) -> int:
     table = run_paper(Path(args.out), t_end=args.t_end)
     print(table)
     return 0
+
+
+def _add_replay(sub: Any) -> None:
+    replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint",
+                            description="Build a rerun recording of the tumbling body, its principal "
+                            "axes and their traces, and the curves of Fig. 2 from an MCAP file "
+                            "written by sim_node, recorder_node or 'run --mcap'.")
+    replay.add_argument("mcap", metavar="FILE.mcap")
+    replay.add_argument("--rrd", metavar="OUT.rrd", help="write a .rrd file (default FILE.rrd)")
+    replay.add_argument("--spawn", action="store_true",
+                        help="also show it in a local rerun viewer bound to 127.0.0.1")
+    replay.add_argument("--until", type=float, metavar="T", help="only simulation times ≤ T")
+    replay.add_argument("--overwrite", action="store_true", help="replace an existing .rrd")
+    replay.set_defaults(func=cmd_replay)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -253,7 +230,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if not Path(args.mcap).is_file():
         raise ParameterError("mcap", args.mcap, "an existing MCAP file")
-    if args.until is not None and not (math.isfinite(args.until) and args.until >= 0):
+    if args.until is not None and not finite_number("until", args.until, "a finite time ≥ 0") >= 0:
         raise ParameterError("until", args.until, "a finite time ≥ 0")
     if args.spawn and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise ParameterError("spawn", True, "a machine with a display (DISPLAY or WAYLAND_DISPLAY set); "
@@ -265,6 +242,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if out is not None:
         print(f"wrote {out} in {time.monotonic() - start:.2f} s")
     return 0
+
+
+def _add_recover(sub: Any) -> None:
+    recover = sub.add_parser("recover", help="rewrite a recording cut short by a crash as a complete MCAP file",
+                             description="Read every complete record of FILE.mcap (a writer killed "
+                             "mid-recording leaves no summary or index) and write them to OUT.mcap with "
+                             "summary, statistics and chunk indexes, as 'mcap recover' / 'ros2 bag "
+                             "reindex' do. Schemas, channels, metadata and messages are kept as they were.")
+    recover.add_argument("mcap", metavar="FILE.mcap")
+    recover.add_argument("out", metavar="OUT.mcap")
+    recover.add_argument("--overwrite", action="store_true", help="replace an existing OUT.mcap")
+    recover.set_defaults(func=cmd_recover)
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
@@ -281,6 +270,16 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_screenshot(sub: Any) -> None:
+    shot = sub.add_parser("screenshot", help="headless PNGs of a .rrd at given simulation times",
+                          description="Needs Mesa's Vulkan (scripts/setup_system.sh).")
+    shot.add_argument("rrd", metavar="FILE.rrd")
+    shot.add_argument("--at", type=float, nargs="+", required=True, metavar="T", help="simulation times")
+    shot.add_argument("--out", nargs="+", required=True, metavar="PNG", help="one PNG per time")
+    shot.add_argument("--window-size", default="1280x720", help="WIDTHxHEIGHT (default 1280x720)")
+    shot.set_defaults(func=cmd_screenshot)
+
+
 def cmd_screenshot(args: argparse.Namespace) -> int:
     """``quasirigid-sim screenshot``."""
     from .telemetry.screenshot import screenshots
@@ -290,6 +289,23 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
     for path in screenshots(Path(args.rrd), args.at, [Path(o) for o in args.out], args.window_size):
         print(f"wrote {path}")
     return 0
+
+
+def _add_sweep(sub: Any) -> None:
+    sweep = sub.add_parser("sweep", help="a sweep over parameter space into a Zarr store", description=(
+        "Run every point of SPEC.yaml (a grid or a random design around a base preset) with the "
+        "batched core and write the summaries (verdict, flips, relaxation time, tail rate, final "
+        "state, dissipated energies) as an xarray Dataset to RESULTS.zarr, chunk by chunk. "
+        "Default: every local core, no Dask; --workers N: a Dask LocalCluster; --scheduler: an "
+        "existing Dask cluster."))
+    sweep.add_argument("spec", metavar="SPEC.yaml")
+    sweep.add_argument("--out", required=True, metavar="RESULTS.zarr", help="Zarr store to write")
+    sweep.add_argument("--resume", action="store_true",
+                       help="continue RESULTS.zarr after a crash: skip the chunks already stored")
+    sweep.add_argument("--workers", type=int, metavar="N", help="start a Dask LocalCluster of N processes")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at tcp://HOST:PORT")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=cmd_sweep)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -315,6 +331,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sweep_plot(sub: Any) -> None:
+    splot = sub.add_parser("sweep-plot", help="maps of a sweep and its tail rate against the linear theory",
+                           description="Relaxation time and tail-rate maps over two grid axes with the "
+                           "verdicts marked, and fitted tail rates against docs/physics.md's theory.")
+    splot.add_argument("store", metavar="RESULTS.zarr")
+    splot.add_argument("--x", required=True, help="grid axis on the x axis (e.g. d)")
+    splot.add_argument("--y", required=True, help="grid axis on the y axis (e.g. gamma)")
+    splot.add_argument("--out", required=True, metavar="PNG")
+    splot.set_defaults(func=cmd_sweep_plot)
+
+
 def cmd_sweep_plot(args: argparse.Namespace) -> int:
     """``quasirigid-sim sweep-plot``."""
     from .sweep.plot import plot_sweep
@@ -325,14 +352,24 @@ def cmd_sweep_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def make_parser() -> argparse.ArgumentParser:
+    """The ``quasirigid-sim`` argument parser: one builder per subcommand, each naming its command."""
+    parser = _Parser(prog="quasirigid-sim", description=(
+        "Dissipative Euler equations of a quasi-rigid free body: Dzhanibekov flips "
+        "and precession relaxation (de la Torre & Español)."))
+    parser.add_argument("--version", action="version", version=__version__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_add_run, _add_paper, _add_replay, _add_recover, _add_sweep, _add_sweep_plot, _add_screenshot):
+        add(sub)
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = make_parser()
     try:
         args = parser.parse_args(argv)
-        commands = {"run": cmd_run, "paper": cmd_paper, "replay": cmd_replay, "screenshot": cmd_screenshot,
-                    "sweep": cmd_sweep, "sweep-plot": cmd_sweep_plot, "recover": cmd_recover}
-        return commands[args.command](args)
+        return args.func(args)
     except (UsageError, ParameterError, ConfigError, SpecError) as err:
         print(f"quasirigid-sim: error: {err}", file=sys.stderr)
         return 2

@@ -10,6 +10,14 @@ import pytest
 
 from quasirigid_sim import SimParameters
 from quasirigid_sim.cli import main, make_parser
+from quasirigid_sim.core.parameters import (
+    ATOL_RANGE,
+    RTOL_RANGE,
+    S_NORM_RANGE,
+    SIGMA_MIN,
+    number_text,
+    range_text,
+)
 from quasirigid_sim.ros.parameters import DECLARATION_BY_NAME
 
 # the source's case (e) with the presets' tilt, written out independently of the code
@@ -32,12 +40,31 @@ def test_node_declarations_take_the_core_defaults():
         assert (default == value) if isinstance(value, str) else np.allclose(default, value), key
 
 
-def test_cli_help_states_the_core_defaults():
-    run = next(a for a in make_parser()._subparsers._group_actions[0].choices.values() if a.prog.endswith("run"))
-    text = " ".join(run.format_help().split())
+def _run_help(capsys) -> str:
+    with pytest.raises(SystemExit) as done:
+        make_parser().parse_args(["run", "--help"])
+    assert done.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_cli_help_states_the_core_defaults(capsys):
+    text = _run_help(capsys)
     for fragment in ("(default dissipative)", "(default 0.1)", "(default 0.05)", "(default 0.0625 0.25 1)",
                      "(default 1)", "(default 0 0 4.25)", "1.5708 0 0.01", "(default 1e-10)", "(default 1e-12)"):
         assert fragment in text, fragment
+
+
+def test_cli_help_and_readme_state_the_core_ranges(capsys):
+    # the ranges the core enforces (core/parameters.py), as every message writes them
+    rtol, atol = range_text(*RTOL_RANGE), range_text(*ATOL_RANGE)
+    s_norm = f"{number_text(S_NORM_RANGE[0])} ≤ |S| ≤ {number_text(S_NORM_RANGE[1])}"
+    text = _run_help(capsys)
+    for fragment in (f"relative tolerance in {rtol}", f"absolute tolerance in {atol}",
+                     f"Σ ≥ {number_text(SIGMA_MIN)}", s_norm):
+        assert fragment in text, fragment
+    readme = README.read_text().replace("\\|", "|")   # a | inside a Markdown table cell is written \|
+    for fragment in (rtol, atol, f"[{number_text(SIGMA_MIN)}, ", s_norm):
+        assert fragment in readme, fragment
 
 
 def test_readme_parameter_table_states_the_same_defaults():
