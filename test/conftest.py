@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from quasirigid_sim import SimParameters  # noqa: E402
 
-TILTED = [math.pi / 2, 0.0, 0.01]
-
 
 @pytest.fixture
 def case_params():
-    """Parameters of the source's cases with the presets' explicit tilt."""
+    """Parameters of the source's cases with the presets' explicit tilt (the core's default Λ(0))."""
 
     def make(case: str, **extra) -> SimParameters:
         base = {
@@ -28,7 +24,7 @@ def case_params():
             "d": dict(d=0.1, gamma=0.0),
             "e": dict(d=0.1, gamma=0.05),
         }[case]
-        return SimParameters(initial_rotvec=np.array(TILTED), **{**base, **extra})
+        return SimParameters(**{**base, **extra})
 
     return make
 

@@ -15,8 +15,6 @@ from quasirigid_sim.core.analysis import linear_tail_rate
 from quasirigid_sim.core.batch import Bodies, run_batch
 from quasirigid_sim.core.summary import DetectorSettings, TailFit, Verdict
 
-TILT = [np.pi / 2, 0.0, 0.01]
-
 
 def test_dop853_tables_are_scipys():
     for name in ("A", "B", "C", "E3", "E5", "D"):
@@ -69,20 +67,20 @@ def _verdict(params: SimParameters, t_end: float, **kw) -> Verdict:
 
 
 def test_every_verdict_is_reachable_and_means_what_it_says():
-    assert _verdict(SimParameters(d=0.0, gamma=0.0, initial_rotvec=TILT), 300.0) == Verdict.FLIPPING
-    assert _verdict(SimParameters(initial_rotvec=TILT), 300.0) == Verdict.RELAXED
+    assert _verdict(SimParameters(d=0.0, gamma=0.0), 300.0) == Verdict.FLIPPING
+    assert _verdict(SimParameters(), 300.0) == Verdict.RELAXED
     # flips stop near t ≈ 114 and e₁ precesses about S, not yet within 5°
-    assert _verdict(SimParameters(d=0.0, gamma=0.5, initial_rotvec=TILT), 300.0) == Verdict.PRECESSING
+    assert _verdict(SimParameters(d=0.0, gamma=0.5), 300.0) == Verdict.PRECESSING
     # the source's exact state: nothing happens within 30 time units
     assert _verdict(SimParameters(initial_rotvec=[np.pi / 2, 0, 0]), 30.0) == Verdict.INTERMEDIATE
     # rigid, e₃ close to S: a stable spin about the minor axis
     assert _verdict(SimParameters(model="euler", initial_rotvec=[0.05, 0, 0]), 50.0) == Verdict.MINOR_AXIS
-    assert _verdict(SimParameters(angular_momentum=[0, 0, 1e100], initial_rotvec=TILT), 1.0) == Verdict.BLEW_UP
-    assert _verdict(SimParameters(initial_rotvec=TILT), 300.0, max_steps=50) == Verdict.UNFINISHED
+    assert _verdict(SimParameters(angular_momentum=[0, 0, 1e100]), 1.0) == Verdict.BLEW_UP
+    assert _verdict(SimParameters(), 300.0, max_steps=50) == Verdict.UNFINISHED
 
 
 def test_tail_fit_equals_an_independent_least_squares_fit():
-    params = SimParameters(d=[0.1, 0.2, 0.05], gamma=0.1, initial_rotvec=TILT)
+    params = SimParameters(d=[0.1, 0.2, 0.05], gamma=0.1)
     settings = DetectorSettings()
     traj = simulate(params, 200.0, 0.05).trajectory
     n = traj.axis_alignment
@@ -101,8 +99,8 @@ def test_tail_fit_equals_an_independent_least_squares_fit():
 
 def test_tail_rate_without_a_tail_is_nan_with_a_reason():
     rows = run_batch(Bodies.from_parameters([
-        SimParameters(d=0.0, gamma=0.0, initial_rotvec=TILT),           # still flipping
-        SimParameters(initial_rotvec=TILT),                              # ends < 1 e-fold into the tail
+        SimParameters(d=0.0, gamma=0.0),           # still flipping
+        SimParameters(),                              # ends < 1 e-fold into the tail
     ]), 51.5, 0.05)
     assert np.isnan(rows[:, L.S_TAIL_RATE]).all()
     assert [TailFit(int(f)) for f in rows[:, L.S_TAIL_FIT]] == [TailFit.NOT_RELAXING, TailFit.TOO_SHORT]
@@ -110,10 +108,10 @@ def test_tail_rate_without_a_tail_is_nan_with_a_reason():
 
 def test_fitted_tail_rate_agrees_with_the_linear_theory_within_5_percent():
     # anisotropic d₂, d₃, several γ and Σ, under- and overdamped (docs/physics.md, "Tail relaxation rate")
-    params = [SimParameters(d=[0.1, d2, d3], gamma=g, sigma=sig, initial_rotvec=TILT)
+    params = [SimParameters(d=[0.1, d2, d3], gamma=g, sigma=sig)
               for d2, d3, g, sig in itertools.product([0.02, 0.1, 0.3, 1.0], [0.02, 0.1, 0.3], [0.05, 0.5],
                                                       [0.02, 0.1])]
-    params += [SimParameters(d=[0.0, d2, d3], gamma=0.0, sigma=0.02, initial_rotvec=TILT)
+    params += [SimParameters(d=[0.0, d2, d3], gamma=0.0, sigma=0.02)
                for d2, d3 in ((0.1, 0.1), (0.3, 0.02))]   # undamped but stiff: shape stays put
     rows = run_batch(Bodies.from_parameters(params), 600.0, 0.05)
     theory = np.array([linear_tail_rate(p) for p in params])

@@ -12,6 +12,7 @@ import pytest
 
 from quasirigid_sim import CSV_COLUMNS, load_config, preset_path, simulate
 from quasirigid_sim.cli import main
+from quasirigid_sim.core.parameters import PRESET_TILT
 
 
 def cli(*args, cwd=None):
@@ -33,9 +34,12 @@ def test_run_writes_the_csv_columns_and_samples(tmp_path):
     assert data[-1, 0] == pytest.approx(20.0)
     params, _, _ = load_config(preset_path("case_e"))
     traj = simulate(params, 20.0, 0.1).trajectory
-    assert np.allclose(data[:, 1:5], traj.quaternion, atol=1e-15)
-    assert np.allclose(data[:, 17] + data[:, 18], data[0, 17], rtol=1e-8)   # E_mech + E_diss const
-    assert np.allclose(np.linalg.norm(data[:, 1:5], axis=1), 1.0, atol=1e-14)
+    column = {name: k for k, name in enumerate(CSV_COLUMNS)}
+    quaternion = data[:, [column[c] for c in ("qw", "qx", "qy", "qz")]]
+    assert np.allclose(quaternion, traj.quaternion, atol=1e-15)
+    e_mech, e_diss = data[:, column["E_mech"]], data[:, column["E_dissipated"]]
+    assert np.allclose(e_mech + e_diss, e_mech[0], rtol=1e-8)   # E_mech + E_diss const
+    assert np.allclose(np.linalg.norm(quaternion, axis=1), 1.0, atol=1e-14)
 
 
 def test_flags_override_the_preset_and_per_axis_values(tmp_path):
@@ -52,7 +56,8 @@ def test_exact_initial_state_is_one_flag_away(tmp_path):
     proc = cli("run", "--preset", "case_a", "--exact-initial-state", "--t-end", 1, "--csv", out)
     assert proc.returncode == 0, proc.stderr
     first = np.loadtxt(out, delimiter=",", skiprows=1)[0]
-    assert np.allclose(first[1:5], [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], atol=1e-15)
+    quaternion = first[[CSV_COLUMNS.index(c) for c in ("qw", "qx", "qy", "qz")]]
+    assert np.allclose(quaternion, [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], atol=1e-15)
 
 
 @pytest.mark.parametrize("args, fragment", [
@@ -93,7 +98,7 @@ def test_yaml_with_unknown_key_or_bad_value_is_rejected(tmp_path):
 def test_presets_carry_an_explicit_tilt_and_load_as_ros_parameter_files():
     for case in "abcde":
         params, node, run = load_config(preset_path(f"case_{case}"))
-        assert params.initial_rotvec[2] == pytest.approx(0.01)
+        assert params.initial_rotvec[2] == PRESET_TILT
         assert run["t_end"] == 300.0
         text = Path(preset_path(f"case_{case}")).read_text()
         assert "/**:" in text and "ros__parameters:" in text

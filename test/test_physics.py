@@ -18,6 +18,7 @@ from quasirigid_sim import (
 )
 from quasirigid_sim.core.dop853 import SolverStatus
 from quasirigid_sim.core.equations import initial_state, pack_parameters, rhs
+from quasirigid_sim.core.layout import E_DIFFUSION, N_STATE, QUAT, SHAPE_0
 
 
 def relative_drift(values):
@@ -69,10 +70,10 @@ def test_rotational_energy_never_increases_with_frozen_moments(quaternion, d):
     # the orientation: dK_rot/dt = −(Ω×S)ᵀD(Ω×S) ≤ 0, the diffusion rate.
     params = SimParameters(d=d, gamma=0.0)
     y = initial_state(params)
-    y[0:4] = quaternion / np.linalg.norm(quaternion)
-    f = np.empty(12)
+    y[QUAT] = quaternion / np.linalg.norm(quaternion)
+    f = np.empty(N_STATE)
     rhs(y, pack_parameters(params), f)
-    f[4:] = 0.0  # frozen moments
+    f[SHAPE_0:] = 0.0  # frozen moments (and no dissipation to integrate)
 
     def k_rot(state):
         return Trajectory(np.zeros(1), state[None, :], params).rotational_energy[0]
@@ -160,7 +161,8 @@ def test_incremental_equals_bulk_within_tolerance(case_params):
         integ.advance(0.01 * k)
         ticks.append(integ.y.copy())
     ticks = np.array(ticks)
-    assert np.max(np.abs(ticks[:, :10] - bulk.y[:, :10])) < 1e-7
+    state = slice(0, E_DIFFUSION)   # orientation and shape, not the integrated dissipation
+    assert np.max(np.abs(ticks[:, state] - bulk.y[:, state])) < 1e-7
 
 
 def test_parameters_change_between_advances_without_restart(case_params):
@@ -183,7 +185,7 @@ def test_deterministic_across_processes(case_params):
     import sys
 
     code = ("import hashlib, numpy as np; from quasirigid_sim import SimParameters, simulate; "
-            "p = SimParameters(d=0.1, gamma=0.05, initial_rotvec=[np.pi / 2, 0, 0.01]); "
+            "p = SimParameters(d=0.1, gamma=0.05); "
             "print(hashlib.sha256(simulate(p, 100.0, 0.1).trajectory.y.tobytes()).hexdigest())")
     here = hashlib.sha256(simulate(case_params("e"), 100.0, 0.1).trajectory.y.tobytes()).hexdigest()
     others = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
@@ -210,7 +212,7 @@ def test_moments_past_their_energy_bound_are_their_own_typed_status():
     from quasirigid_sim.core.integrator import failure_reason
     from quasirigid_sim.core.layout import P_MOMENT_LIMIT, SHAPE_0
 
-    params = SimParameters(initial_rotvec=[np.pi / 2, 0, 0.01])
+    params = SimParameters()
     y = initial_state(params)
     p = pack_parameters(params)
     apply_moment_bound(y, p)
@@ -233,7 +235,7 @@ def test_moments_respect_the_energy_bound(case_params):
 
 @pytest.mark.slow
 def test_step_limit_is_its_own_status_not_a_blow_up_and_no_nan_is_returned():
-    params = SimParameters(angular_momentum=[0, 0, 1e8], initial_rotvec=[np.pi / 2, 0, 0.01])
+    params = SimParameters(angular_momentum=[0, 0, 1e8])
     result = simulate(params, 10.0, 0.1)
     assert result.blow_up is not None
     assert result.blow_up.status == SolverStatus.MAX_STEPS
@@ -253,7 +255,7 @@ def test_step_limit_is_its_own_status_not_a_blow_up_and_no_nan_is_returned():
 
 
 def test_overflowing_state_is_a_typed_blow_up():
-    params = SimParameters(angular_momentum=[0, 0, 1e100], initial_rotvec=[np.pi / 2, 0, 0.01])
+    params = SimParameters(angular_momentum=[0, 0, 1e100])
     with pytest.raises(BlowUpError, match="round-off|non-finite|steps"):
         Integrator(params).advance(1.0)
 

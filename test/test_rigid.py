@@ -73,7 +73,7 @@ def test_rigid_body_follows_the_jacobi_elliptic_solution(tilt):
 
 def test_rigid_body_matches_mujoco_free_body_rk4():
     mujoco = pytest.importorskip("mujoco", reason="MuJoCo is a test dependency (requirements/test.txt)")
-    params = SimParameters(model="euler", initial_rotvec=[np.pi / 2, 0.0, 0.01], rtol=1e-12, atol=1e-14)
+    params = SimParameters(model="euler", rtol=1e-12, atol=1e-14)
     inertia = 4 * params.rest_moments.sum() - 4 * params.rest_moments
     xml = f"""
     <mujoco>

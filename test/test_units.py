@@ -17,8 +17,6 @@ from quasirigid_sim.telemetry.cdr import read_float64_multiarray, read_pose_stam
 from quasirigid_sim.telemetry.mcap_writer import McapWriter
 from quasirigid_sim.telemetry.recording import TopicRecorder, default_resolution
 
-TILT = [np.pi / 2, 0.0, 0.01]
-
 
 def _param(name, value, kind=None):
     return Parameter(name, kind, value) if kind is not None else Parameter(name, value=value)
@@ -41,7 +39,7 @@ def test_node_parameter_checks_name_the_parameter_and_its_range(name, value, fra
 def test_node_defaults_validate_and_unset_per_axis_forms_are_none():
     values = {d.name: d.default for d in DECLARATIONS}
     params = validate_values(values)
-    assert params.as_mapping() == SimParameters(initial_rotvec=np.array(TILT)).as_mapping()
+    assert params.as_mapping() == SimParameters().as_mapping()
     assert check_type(DECLARATION_BY_NAME["d_axes"], Parameter("d_axes", Parameter.Type.NOT_SET)) is None
 
 
@@ -55,7 +53,7 @@ def test_angular_momentum_outside_the_representable_range_is_refused(s):
 
 
 def test_messages_of_a_sample_are_finite_unit_and_consistent():
-    integ = Integrator(SimParameters(initial_rotvec=np.array(TILT)))
+    integ = Integrator(SimParameters())
     integ.advance(12.3)
     sample = messages.Sample.from_trajectory(integ.current(), 0)
     assert sample.is_finite()
@@ -85,7 +83,7 @@ def test_event_detector_counts_flips_with_hysteresis_not_sign_changes():
 
 
 def test_fast_cdr_readers_agree_with_rclpy():
-    integ = Integrator(SimParameters(initial_rotvec=np.array(TILT)))
+    integ = Integrator(SimParameters())
     integ.advance(3.7)
     built = messages.MessageBuilder().build(messages.Sample.from_trajectory(integ.current(), 0))
     stamp, (px, py, pz, qx, qy, qz, qw) = read_pose_stamped(serialize_message(built["~/pose"]))
@@ -99,7 +97,7 @@ def test_mcap_writer_writes_a_file_an_independent_reader_decodes(tmp_path):
     path = tmp_path / "unit.mcap"
     recorder = TopicRecorder(path)
     builder = messages.MessageBuilder()
-    integ = Integrator(SimParameters(initial_rotvec=np.array(TILT)))
+    integ = Integrator(SimParameters())
     for k in range(1, 21):
         integ.advance(0.01 * k)
         sample = messages.Sample.from_trajectory(integ.current(), 0)
@@ -130,7 +128,7 @@ def test_rerun_sink_logs_ticks_and_events_from_the_samples(tmp_path):
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     rrd = tmp_path / "live.rrd"
     sink = RerunSink(f"save:{rrd}", 1.0, np.array([0.0, 0.0, 1.0]), flush_every=7)
-    integ = Integrator(SimParameters(initial_rotvec=np.array(TILT)))
+    integ = Integrator(SimParameters())
     builder = messages.MessageBuilder()
     for k in range(1, 31):
         integ.advance(0.05 * k)
