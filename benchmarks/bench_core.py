@@ -26,14 +26,14 @@ from plain_reference import principal_axes, solve_reference  # noqa: E402
 from quasirigid_sim import Integrator, SimParameters, simulate  # noqa: E402
 
 T_END, DT_OUT = 300.0, 0.05
-PARAMS = SimParameters(initial_rotvec=[np.pi / 2, 0.0, 0.01], rtol=1e-10, atol=1e-12)
+PARAMS = SimParameters(rtol=1e-10, atol=1e-12)   # case (e) with the presets' tilt: the defaults
 
 FIRST_CALL = """
-import time, numpy as np
+import time
 t0 = time.perf_counter()
 from quasirigid_sim import SimParameters, simulate
 t1 = time.perf_counter()
-simulate(SimParameters(initial_rotvec=[np.pi / 2, 0, 0.01]), 300.0, 0.05)
+simulate(SimParameters(), 300.0, 0.05)
 t2 = time.perf_counter()
 print(t1 - t0, t2 - t1)
 """

@@ -19,7 +19,6 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import numpy as np  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
 from quasirigid_sim import SimParameters, simulate  # noqa: E402
@@ -29,7 +28,7 @@ from quasirigid_sim.telemetry.replay import replay  # noqa: E402
 
 
 def writer_throughput(tmp: Path) -> None:
-    traj = simulate(SimParameters(initial_rotvec=[np.pi / 2, 0, 0.01]), 60.0, 0.01).trajectory
+    traj = simulate(SimParameters(), 60.0, 0.01).trajectory
     builder = messages.MessageBuilder()
     frames = []
     for i in range(len(traj)):
@@ -64,7 +63,7 @@ def writer_throughput(tmp: Path) -> None:
 
 
 def replay_time(tmp: Path) -> None:
-    traj = simulate(SimParameters(initial_rotvec=[np.pi / 2, 0, 0.01]), 300.0, 0.01).trajectory
+    traj = simulate(SimParameters(), 300.0, 0.01).trajectory
     path = tmp / "case_e_300.mcap"
     t0 = time.perf_counter()
     count = write_trajectory(path, traj, [])

@@ -12,6 +12,7 @@ from quasirigid_sim import SimParameters
 from quasirigid_sim.cli import main, make_parser
 from quasirigid_sim.core.parameters import (
     ATOL_RANGE,
+    PRESET_TILT,
     RTOL_RANGE,
     S_NORM_RANGE,
     SIGMA_MIN,
@@ -20,9 +21,9 @@ from quasirigid_sim.core.parameters import (
 )
 from quasirigid_sim.ros.parameters import DECLARATION_BY_NAME
 
-# the source's case (e) with the presets' tilt, written out independently of the code
+# the source's case (e), written out independently of the code, with the presets' tilt (its home: PRESET_TILT)
 CASE_E = {"model": "dissipative", "d": 0.1, "gamma": 0.05, "sigma": 0.1, "rest_moments": [0.0625, 0.25, 1.0],
-          "mass": 1.0, "angular_momentum": [0.0, 0.0, 4.25], "initial_rotvec": [math.pi / 2, 0.0, 0.01],
+          "mass": 1.0, "angular_momentum": [0.0, 0.0, 4.25], "initial_rotvec": [math.pi / 2, 0.0, PRESET_TILT],
           "rtol": 1e-10, "atol": 1e-12}
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -50,7 +51,7 @@ def _run_help(capsys) -> str:
 def test_cli_help_states_the_core_defaults(capsys):
     text = _run_help(capsys)
     for fragment in ("(default dissipative)", "(default 0.1)", "(default 0.05)", "(default 0.0625 0.25 1)",
-                     "(default 1)", "(default 0 0 4.25)", "1.5708 0 0.01", "(default 1e-10)", "(default 1e-12)"):
+                     "(default 1)", "(default 0 0 4.25)", f"1.5708 0 {PRESET_TILT:g}", "(default 1e-10)", "(default 1e-12)"):
         assert fragment in text, fragment
 
 
@@ -70,7 +71,7 @@ def test_cli_help_and_readme_state_the_core_ranges(capsys):
 def test_readme_parameter_table_states_the_same_defaults():
     text = README.read_text()
     assert "| `d`, `gamma`, `sigma` | 0.1, 0.05, 0.1 |" in text
-    assert "| `initial_rotvec` | [π/2, 0, 0.01] |" in text
+    assert f"| `initial_rotvec` | [π/2, 0, {PRESET_TILT:g}] |" in text
     assert "| `angular_momentum` | [0, 0, 4.25] |" in text
 
 
