@@ -70,7 +70,8 @@ class Field:
     """One field of a :class:`Record`: ``width`` numbers meaning ``long_name`` in ``units``.
 
     ``dtype`` is the type a sweep stores it as (the kernels work in float64);
-    ``stored`` is False for a field the sweep's Dataset does not keep.
+    ``stored`` is False for a field the sweep's Dataset does not keep;
+    ``constant`` names the module-level int of its offset (what kernels index with).
     """
 
     name: str
@@ -79,6 +80,7 @@ class Field:
     dtype: str = "float64"
     width: int = 1
     stored: bool = True
+    constant: str = ""
 
 
 class Record:
@@ -102,97 +104,69 @@ class Record:
         """The field's numbers, for numpy callers."""
         return slice(self._offsets[name], self._offsets[name] + self._widths[name])
 
+    def constants(self) -> dict[str, int]:
+        """``{constant: offset}`` of the fields that name one."""
+        return {f.constant: self._offsets[f.name] for f in self.fields if f.constant}
+
 
 #: what a run did (:func:`.summary.finish`); the names are the sweep's Dataset variables
 SUMMARY = Record(
-    Field("verdict", "outcome of the run at t_end", dtype="int8"),
-    Field("status", "solver status (0 = ok; see status_reason)", dtype="int8"),
-    Field("flips", "number of flips of e2 (hysteresis on e2.S_hat)", dtype="int64"),
-    Field("first_flip_time", "time of the first flip", "time"),
-    Field("last_flip_time", "time of the last flip", "time"),
-    Field("relaxation_time", "time from which the precession angle stayed below the relaxed angle", "time"),
-    Field("final_precession_angle", "angle between +-e1 and S at t_end", "rad"),
+    Field("verdict", "outcome of the run at t_end", dtype="int8", constant="S_VERDICT"),
+    Field("status", "solver status (0 = ok; see status_reason)", dtype="int8", constant="S_STATUS"),
+    Field("flips", "number of flips of e2 (hysteresis on e2.S_hat)", dtype="int64", constant="S_FLIPS"),
+    Field("first_flip_time", "time of the first flip", "time", constant="S_FIRST_FLIP"),
+    Field("last_flip_time", "time of the last flip", "time", constant="S_LAST_FLIP"),
+    Field("relaxation_time", "time from which the precession angle stayed below the relaxed angle", "time",
+          constant="S_RELAXATION_TIME"),
+    Field("final_precession_angle", "angle between +-e1 and S at t_end", "rad", constant="S_PRECESSION_ANGLE"),
     Field("final_precession_amplitude",
-          "sine of the largest e1-S angle on the osculating polhode at t_end (NaN off the major axis)"),
+          "sine of the largest e1-S angle on the osculating polhode at t_end (NaN off the major axis)",
+          constant="S_PRECESSION_AMPLITUDE"),
     Field("tail_rate", "fitted exponential decay rate of the precession amplitude on the way to the major axis",
-          "1/time"),
-    Field("tail_fit", "whether tail_rate was fitted, and if not why", dtype="int8"),
-    Field("M_final", "central moments M at t_end", "moment", width=3),
-    Field("I_final", "principal moments of inertia I at t_end", "moment", width=3),
-    Field("K_rot", "rotational kinetic energy at t_end", "energy"),
-    Field("K_dil", "dilational kinetic energy at t_end", "energy"),
-    Field("V_el", "elastic energy at t_end", "energy"),
-    Field("E_dissipated_diffusion", "energy dissipated by orientational diffusion, 0..t_end", "energy"),
-    Field("E_dissipated_friction", "energy dissipated by dilational friction, 0..t_end", "energy"),
-    Field("steps", "accepted integrator steps", dtype="int64"),
-    Field("evaluations", "right-hand-side evaluations", dtype="int64"),
-    Field("t_final", "time the run ended (t_end unless it stopped early)", "time", stored=False),
+          "1/time", constant="S_TAIL_RATE"),
+    Field("tail_fit", "whether tail_rate was fitted, and if not why", dtype="int8", constant="S_TAIL_FIT"),
+    Field("M_final", "central moments M at t_end", "moment", width=3, constant="S_MOMENTS_0"),
+    Field("I_final", "principal moments of inertia I at t_end", "moment", width=3, constant="S_INERTIA_0"),
+    Field("K_rot", "rotational kinetic energy at t_end", "energy", constant="S_K_ROT"),
+    Field("K_dil", "dilational kinetic energy at t_end", "energy", constant="S_K_DIL"),
+    Field("V_el", "elastic energy at t_end", "energy", constant="S_V_EL"),
+    Field("E_dissipated_diffusion", "energy dissipated by orientational diffusion, 0..t_end", "energy",
+          constant="S_E_DIFFUSION"),
+    Field("E_dissipated_friction", "energy dissipated by dilational friction, 0..t_end", "energy",
+          constant="S_E_FRICTION"),
+    Field("steps", "accepted integrator steps", dtype="int64", constant="S_STEPS"),
+    Field("evaluations", "right-hand-side evaluations", dtype="int64", constant="S_NFEV"),
+    Field("t_final", "time the run ended (t_end unless it stopped early)", "time", stored=False,
+          constant="S_T_FINAL"),
 )
-S_VERDICT = SUMMARY.offset("verdict")
-S_STATUS = SUMMARY.offset("status")
-S_FLIPS = SUMMARY.offset("flips")
-S_FIRST_FLIP = SUMMARY.offset("first_flip_time")
-S_LAST_FLIP = SUMMARY.offset("last_flip_time")
-S_RELAXATION_TIME = SUMMARY.offset("relaxation_time")
-S_PRECESSION_ANGLE = SUMMARY.offset("final_precession_angle")
-S_PRECESSION_AMPLITUDE = SUMMARY.offset("final_precession_amplitude")
-S_TAIL_RATE = SUMMARY.offset("tail_rate")
-S_TAIL_FIT = SUMMARY.offset("tail_fit")
-S_MOMENTS_0 = SUMMARY.offset("M_final")
-S_INERTIA_0 = SUMMARY.offset("I_final")
-S_K_ROT = SUMMARY.offset("K_rot")
-S_K_DIL = SUMMARY.offset("K_dil")
-S_V_EL = SUMMARY.offset("V_el")
-S_E_DIFFUSION = SUMMARY.offset("E_dissipated_diffusion")
-S_E_FRICTION = SUMMARY.offset("E_dissipated_friction")
-S_STEPS = SUMMARY.offset("steps")
-S_NFEV = SUMMARY.offset("evaluations")
-S_T_FINAL = SUMMARY.offset("t_final")
 N_SUMMARY = SUMMARY.size
 
 #: the state :func:`.summary.observe` keeps between samples (flags are 0.0 / 1.0)
 OBSERVER = Record(
-    Field("pole", "pole of e2.S_hat last beyond the flip threshold: +1, -1, 0 before any"),
-    Field("has_last", "a sample has been seen"),
-    Field("last_t", "time of the last sample", "time"),
-    Field("last_x", "e2.S_hat at the last sample"),
-    Field("has_zero_crossing", "e2.S_hat has changed sign"),
-    Field("zero_crossing", "time of its last sign change (linear interpolation)", "time"),
-    Field("has_below", "the precession angle is below the relaxed angle"),
-    Field("below", "since when", "time"),
-    Field("relaxed", "below for at least hold_time"),
-    Field("flips", "flips so far"),
-    Field("first_flip", "time of the first flip (NaN before)", "time"),
-    Field("last_flip", "time of the last flip (NaN before)", "time"),
-    Field("fit", "tail fit: FIT_IDLE, FIT_RUNNING or FIT_FROZEN"),
-    Field("fit_count", "samples in the tail fit"),
-    Field("fit_t0", "time origin of the tail fit", "time"),
-    Field("fit_st", "sum of (t - t0)", "time"),
-    Field("fit_sx", "sum of ln(amplitude)"),
-    Field("fit_stt", "sum of (t - t0)^2", "time^2"),
-    Field("fit_stx", "sum of (t - t0) ln(amplitude)", "time"),
-    Field("fit_x_first", "ln(amplitude) at the first sample of the fit"),
-    Field("fit_x_last", "ln(amplitude) at the last sample of the fit"),
+    Field("pole", "pole of e2.S_hat last beyond the flip threshold: +1, -1, 0 before any", constant="O_POLE"),
+    Field("has_last", "a sample has been seen", constant="O_HAS_LAST"),
+    Field("last_t", "time of the last sample", "time", constant="O_LAST_T"),
+    Field("last_x", "e2.S_hat at the last sample", constant="O_LAST_X"),
+    Field("has_zero_crossing", "e2.S_hat has changed sign", constant="O_HAS_ZC"),
+    Field("zero_crossing", "time of its last sign change (linear interpolation)", "time", constant="O_ZC"),
+    Field("has_below", "the precession angle is below the relaxed angle", constant="O_HAS_BELOW"),
+    Field("below", "since when", "time", constant="O_BELOW"),
+    Field("relaxed", "below for at least hold_time", constant="O_RELAXED"),
+    Field("flips", "flips so far", constant="O_FLIPS"),
+    Field("first_flip", "time of the first flip (NaN before)", "time", constant="O_FIRST_FLIP"),
+    Field("last_flip", "time of the last flip (NaN before)", "time", constant="O_LAST_FLIP"),
+    Field("fit", "tail fit: FIT_IDLE, FIT_RUNNING or FIT_FROZEN", constant="O_FIT"),
+    Field("fit_count", "samples in the tail fit", constant="O_N"),
+    Field("fit_t0", "time origin of the tail fit", "time", constant="O_T0"),
+    Field("fit_st", "sum of (t - t0)", "time", constant="O_ST"),
+    Field("fit_sx", "sum of ln(amplitude)", constant="O_SX"),
+    Field("fit_stt", "sum of (t - t0)^2", "time^2", constant="O_STT"),
+    Field("fit_stx", "sum of (t - t0) ln(amplitude)", "time", constant="O_STX"),
+    Field("fit_x_first", "ln(amplitude) at the first sample of the fit", constant="O_X_FIRST"),
+    Field("fit_x_last", "ln(amplitude) at the last sample of the fit", constant="O_X_LAST"),
 )
-O_POLE = OBSERVER.offset("pole")
-O_HAS_LAST = OBSERVER.offset("has_last")
-O_LAST_T = OBSERVER.offset("last_t")
-O_LAST_X = OBSERVER.offset("last_x")
-O_HAS_ZC = OBSERVER.offset("has_zero_crossing")
-O_ZC = OBSERVER.offset("zero_crossing")
-O_HAS_BELOW = OBSERVER.offset("has_below")
-O_BELOW = OBSERVER.offset("below")
-O_RELAXED = OBSERVER.offset("relaxed")
-O_FLIPS = OBSERVER.offset("flips")
-O_FIRST_FLIP = OBSERVER.offset("first_flip")
-O_LAST_FLIP = OBSERVER.offset("last_flip")
-O_FIT = OBSERVER.offset("fit")
-O_N = OBSERVER.offset("fit_count")
-O_T0 = OBSERVER.offset("fit_t0")
-O_ST = OBSERVER.offset("fit_st")
-O_SX = OBSERVER.offset("fit_sx")
-O_STT = OBSERVER.offset("fit_stt")
-O_STX = OBSERVER.offset("fit_stx")
-O_X_FIRST = OBSERVER.offset("fit_x_first")
-O_X_LAST = OBSERVER.offset("fit_x_last")
 N_OBSERVER = OBSERVER.size
+
+# S_VERDICT = 0, S_STATUS = 1, …, O_POLE = 0, …: module-level ints made from the tables (numba
+# folds them into the kernels as constants, as the hand-written offsets above)
+globals().update(SUMMARY.constants(), **OBSERVER.constants())
