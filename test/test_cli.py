@@ -12,7 +12,7 @@ import pytest
 
 from quasirigid_sim import CSV_COLUMNS, load_config, preset_path, simulate
 from quasirigid_sim.cli import main
-from quasirigid_sim.core.parameters import PRESET_TILT
+from quasirigid_sim.core.parameters import PRESET_TILT, SIGMA_MIN, number_text
 
 
 def cli(*args, cwd=None):
@@ -89,7 +89,7 @@ def test_yaml_with_unknown_key_or_bad_value_is_rejected(tmp_path):
     assert proc.returncode == 2 and "'dee'" in proc.stderr and "Traceback" not in proc.stderr
     bad.write_text("/**:\n  ros__parameters:\n    sigma: -0.1\n")
     proc = cli("run", "--config", bad)
-    assert proc.returncode == 2 and "'sigma'" in proc.stderr and "> 0" in proc.stderr
+    assert proc.returncode == 2 and "'sigma'" in proc.stderr and f"≥ {number_text(SIGMA_MIN)}" in proc.stderr
     bad.write_text("just a string\n")
     proc = cli("run", "--config", bad)
     assert proc.returncode == 2 and "ros__parameters" in proc.stderr

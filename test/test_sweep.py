@@ -195,8 +195,8 @@ def test_sigkill_mid_write_leaves_debris_that_readers_ignore_and_resume_removes(
     killed = subprocess.run([sys.executable, "-c", KILL_AT_RENAME, str(n_kill), key, *args], capture_output=True,
                             timeout=120)
     assert killed.returncode == -signal.SIGKILL
-    debris = _partial_writes(crashed)
-    assert [p.parent.resolve() for p in debris] == [(crashed / debris_in).resolve()], debris
+    debris = _partial_writes(crashed)   # zarr writes keys concurrently: the one killed, maybe others
+    assert debris and {p.parent.resolve() for p in debris} == {(crashed / debris_in).resolve()}, debris
     # readers: the consolidated metadata and every chunk are whole; the debris is never opened
     assert int(_open(crashed)["completed"].sum()) == (4 if debris_in == "completed" else 8)
     assert main(["sweep-plot", str(crashed), "--x", "d", "--y", "gamma", "--out", str(tmp_path / "p.png")]) == 0
