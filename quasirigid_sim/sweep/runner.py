@@ -223,7 +223,8 @@ def local_cluster(workers: int) -> Any:
 def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int | None = None,
               scheduler: str | None = None, client: Any = None, progress: bool | None = None,
               on_block: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Run every (pending) chunk of ``spec`` into the Zarr store ``out``; returns run figures.
+    """Run every (pending) chunk of ``spec`` into the Zarr store ``out``; returns run figures
+    (points, chunks_run, seconds, workers, partial_writes_removed by ``resume``).
 
     No ``workers``/``scheduler``/``client``: threads on every local core.
     ``workers``: a LocalCluster of that many processes. ``scheduler``: an
