@@ -8,12 +8,20 @@ per task. A task is a block of points run by the batched core
 existing cluster). The driver alone writes to the store: the data of a chunk
 first, then its ``completed`` flags, so ``--resume`` after a crash redoes
 exactly the chunks whose flags are missing and ends with the same Dataset.
+
+A SIGKILL can also leave half-written keys: zarr's LocalStore writes every key
+to ``<key>.<uuid hex>.partial`` and then renames it into place. Readers never
+open those files (a chunk or metadata key is either there whole or missing),
+but an unconsolidated listing of the store warns about one at its top level,
+so ``--resume`` deletes them (:func:`remove_partial_writes`) once it has
+checked that the store is this spec's sweep.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import re
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -22,45 +30,21 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..core import summary as S
 from ..core.batch import Bodies, default_workers, run_batch
 from ..core.dop853 import SolverStatus
 from ..core.integrator import failure_reason
+from ..core.layout import N_SUMMARY, S_STATUS, SUMMARY
+from ..core.parameters import ParameterError
 from ..core.summary import TailFit, Verdict
 from ..progress import Progress
 from .spec import SweepSpec, parse_spec
 
-#: scalar summary variables: (name, summary column, dtype, units, long_name)
-SCALAR_VARIABLES = (
-    ("verdict", S.S_VERDICT, "int8", "1", "outcome of the run at t_end"),
-    ("status", S.S_STATUS, "int8", "1", "solver status (0 = ok; see status_reason)"),
-    ("flips", S.S_FLIPS, "int64", "1", "number of flips of e2 (hysteresis on e2.S_hat)"),
-    ("first_flip_time", S.S_FIRST_FLIP, "float64", "time", "time of the first flip"),
-    ("last_flip_time", S.S_LAST_FLIP, "float64", "time", "time of the last flip"),
-    ("relaxation_time", S.S_RELAXATION_TIME, "float64", "time",
-     "time from which the precession angle stayed below the relaxed angle"),
-    ("final_precession_angle", S.S_PRECESSION_ANGLE, "float64", "rad", "angle between +-e1 and S at t_end"),
-    ("final_precession_amplitude", S.S_PRECESSION_AMPLITUDE, "float64", "1",
-     "sine of the largest e1-S angle on the osculating polhode at t_end (NaN off the major axis)"),
-    ("tail_rate", S.S_TAIL_RATE, "float64", "1/time",
-     "fitted exponential decay rate of the precession amplitude on the way to the major axis"),
-    ("tail_fit", S.S_TAIL_FIT, "int8", "1", "whether tail_rate was fitted, and if not why"),
-    ("K_rot", S.S_K_ROT, "float64", "energy", "rotational kinetic energy at t_end"),
-    ("K_dil", S.S_K_DIL, "float64", "energy", "dilational kinetic energy at t_end"),
-    ("V_el", S.S_V_EL, "float64", "energy", "elastic energy at t_end"),
-    ("E_dissipated_diffusion", S.S_E_DIFFUSION, "float64", "energy",
-     "energy dissipated by orientational diffusion, 0..t_end"),
-    ("E_dissipated_friction", S.S_E_FRICTION, "float64", "energy",
-     "energy dissipated by dilational friction, 0..t_end"),
-    ("steps", S.S_STEPS, "int64", "1", "accepted integrator steps"),
-    ("evaluations", S.S_NFEV, "int64", "1", "right-hand-side evaluations"),
-)
-VECTOR_VARIABLES = (
-    ("M_final", S.S_MOMENTS_0, "moment", "central moments M at t_end"),
-    ("I_final", S.S_INERTIA_0, "moment", "principal moments of inertia I at t_end"),
-)
+#: the Dataset's summary variables: the summary row's stored fields (scalars, and vectors along ``axis``)
+VARIABLES = tuple(f for f in SUMMARY.fields if f.stored)
 FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "status": SolverStatus}
 REASON_WIDTH = 120
+#: name of a key zarr's LocalStore was still writing (``Path.with_suffix(f".{uuid4().hex}.partial")``)
+PARTIAL_WRITE = re.compile(r".*\.[0-9a-f]{32}\.partial")
 
 
 def _reasons(status: np.ndarray) -> np.ndarray:
@@ -103,14 +87,14 @@ def _block_dataset(spec: SweepSpec, rows: np.ndarray, shape: tuple[int, ...]) ->
 
     dims = spec.dims
     data = {}
-    for name, col, dtype, *_ in SCALAR_VARIABLES:
-        values = rows[:, col]
-        if dtype != "float64":
+    for field in VARIABLES:
+        values = rows[:, SUMMARY.slice(field.name)]
+        if field.dtype != "float64":
             values = np.where(np.isnan(values), 0, values)
-        data[name] = (dims, values.astype(dtype).reshape(shape))
-    for name, col, *_ in VECTOR_VARIABLES:
-        data[name] = ((*dims, "axis"), rows[:, col:col + 3].reshape(*shape, 3))
-    data["status_reason"] = (dims, _reasons(rows[:, S.S_STATUS].astype(int)).reshape(shape))
+        values = values.astype(field.dtype)
+        data[field.name] = ((dims, values.reshape(shape)) if field.width == 1
+                            else ((*dims, "axis"), values.reshape(*shape, field.width)))
+    data["status_reason"] = (dims, _reasons(rows[:, S_STATUS].astype(int)).reshape(shape))
     return xr.Dataset(data)
 
 
@@ -118,15 +102,13 @@ def template(spec: SweepSpec) -> Any:
     """The empty Dataset of a sweep: coordinates, attributes, NaN/zero data."""
 
     shape = spec.shape
-    rows = np.full((spec.size, S.N_SUMMARY), np.nan)
-    rows[:, S.S_STATUS] = 0
+    rows = np.full((spec.size, N_SUMMARY), np.nan)
+    rows[:, S_STATUS] = 0
     ds = _block_dataset(spec, rows, shape)
     ds["completed"] = (spec.dims, np.zeros(shape, dtype="int8"))
     ds["completed"].attrs.update(long_name="1 where the point has been computed", units="1")
-    for name, _, _, units, long_name in SCALAR_VARIABLES:
-        ds[name].attrs.update(units=units, long_name=long_name)
-    for name, _, units, long_name in VECTOR_VARIABLES:
-        ds[name].attrs.update(units=units, long_name=long_name)
+    for field in VARIABLES:
+        ds[field.name].attrs.update(units=field.units, long_name=field.long_name)
     ds["status_reason"].attrs.update(long_name="why the solver stopped early (empty if status = 0)")
     for name, enum_type in FLAGS.items():
         ds[name].attrs.update(flag_values=np.array([int(v) for v in enum_type], dtype="int8"),
@@ -179,11 +161,26 @@ def _pending(spec: SweepSpec, out: Path) -> list[tuple[slice, ...]]:
     """The chunks of an existing store whose points are not all completed."""
     import xarray as xr
 
+    # the consolidated metadata is the last key create_store writes: without it no point was run
+    if not (out / ".zmetadata").is_file():
+        raise ParameterError("out", str(out), "a sweep store to --resume (this one was cut short while it "
+                             "was being created, or is not a sweep store: remove it and run without --resume)")
     stored = xr.open_zarr(out, consolidated=True)
     if stored.attrs.get("spec") != spec_attribute(spec):
-        raise FileExistsError(f"{out} holds a sweep of another spec: --resume needs the same spec")
+        raise ParameterError("out", str(out), "a sweep store of the same spec to --resume")
     completed = stored["completed"].values
     return [b for b in _layout(spec)[1] if not completed[b].all()]
+
+
+def remove_partial_writes(out: Path) -> int:
+    """Delete the keys a killed writer left half-written in a store (see the module docstring); returns how many.
+
+    Only for a store no one is writing to (a crashed sweep's, before it resumes).
+    """
+    debris = [p for p in Path(out).rglob("*.partial") if p.is_file() and PARTIAL_WRITE.fullmatch(p.name)]
+    for path in debris:
+        path.unlink()
+    return len(debris)
 
 
 def _write_block(spec: SweepSpec, out: Path, block: tuple[slice, ...], rows: np.ndarray) -> None:
@@ -226,7 +223,8 @@ def local_cluster(workers: int) -> Any:
 def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int | None = None,
               scheduler: str | None = None, client: Any = None, progress: bool | None = None,
               on_block: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Run every (pending) chunk of ``spec`` into the Zarr store ``out``; returns run figures.
+    """Run every (pending) chunk of ``spec`` into the Zarr store ``out``; returns run figures
+    (points, chunks_run, seconds, workers, partial_writes_removed by ``resume``).
 
     No ``workers``/``scheduler``/``client``: threads on every local core.
     ``workers``: a LocalCluster of that many processes. ``scheduler``: an
@@ -234,8 +232,10 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
     chunk is stored (tests use it to crash on purpose).
     """
     out = Path(out)
+    removed = 0
     if resume and out.exists():
         pending = _pending(spec, out)
+        removed = remove_partial_writes(out)
     else:
         if out.exists():
             raise FileExistsError(f"{out} exists: pass --resume to continue it, or choose another path")
@@ -272,4 +272,4 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
 
     zarr.consolidate_metadata(str(out))
     return {"points": spec.size, "chunks_run": len(pending), "seconds": time.monotonic() - start,
-            "workers": workers or (None if scheduler else default_workers())}
+            "workers": workers or (None if scheduler else default_workers()), "partial_writes_removed": removed}
