@@ -36,6 +36,7 @@ class EventKind(str, enum.Enum):
     STEP_LIMIT = "step_limit"
     FALLING_BEHIND = "falling_behind"
     RESET = "reset"
+    RECORDING_STOPPED = "recording_stopped"   # a recording failed (a full disk): the simulation goes on
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +44,8 @@ class Event:
     """Something that happened at simulation time ``t``.
 
     ``kind`` is ``flip`` (``direction`` +1: e₂·Ŝ went from − to +, −1: the
-    reverse), ``relaxed`` or ``blow_up`` (with ``reason``).
+    reverse), ``relaxed`` or ``blow_up`` (with ``reason``); the node adds
+    ``falling_behind``, ``reset`` and ``recording_stopped`` (with ``reason``).
     """
 
     kind: EventKind

@@ -13,6 +13,10 @@ timer: rclpy's executor rebuilds its wait set on every wake-up, which at
 :meth:`SimNode.start_stepping`). The executor (main thread) serves parameters
 and services; a lock keeps the two from touching the integrator at once.
 
+A telemetry sink that fails (a full disk) is stopped on its own: one error line, a
+``recording_stopped`` event, its file kept whole up to its last chunk; the simulation,
+the other sinks and publishing go on. Only the physics takes the blow-up path.
+
 Parameters sent by the ROS 2 tools are read as those tools mean them
 (:mod:`quasirigid_sim.ros.parameters`): a dump's ``null`` is "not set", a
 string that is a ROS double is that double, and a parameter the node cannot
@@ -24,6 +28,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -51,7 +56,7 @@ from ..ros.parameters import (
     unchanged,
     validate_values,
 )
-from ..telemetry.sink import TelemetrySink
+from ..telemetry.sink import TelemetrySink, failure_text
 
 NODE_NAME = "quasirigid_sim"
 #: model parameters that the integrator takes on the very next step (from the declarations)
@@ -279,7 +284,10 @@ class SimNode(Node):
         return self._integrator.params
 
     def guarded_tick(self) -> bool:
-        """One tick; False once the context is shut down. Any failure takes the blow-up path."""
+        """One tick; False once the context is shut down.
+
+        Any failure but a sink's (stopped on its own, :meth:`_to_sinks`) takes the blow-up path.
+        """
         try:
             self._tick()
         except Exception as err:
@@ -347,8 +355,7 @@ class SimNode(Node):
         built = self._builder.build(sample, with_markers)
         for name, msg in built.items():
             self._topic_publishers[name].publish(msg)
-        for sink in self.sinks:
-            sink.tick(sample, built)
+        self._to_sinks(lambda sink: sink.tick(sample, built))
         for event in self._detector.update(sample.t, float(traj.axis_alignment[0, 1]),
                                            float(traj.precession_angle[0])):
             self._publish_event(event)
@@ -358,17 +365,36 @@ class SimNode(Node):
             self.get_logger().info(messages.event_text(event))
         msg = messages.event_message(event)
         self._topic_publishers[messages.EVENTS.name].publish(msg)
-        for sink in self.sinks:
-            sink.event(event, msg, self._integrator.t)
+        self._to_sinks(lambda sink: sink.event(event, msg, self._integrator.t))
+
+    def _to_sinks(self, feed: Callable[[TelemetrySink], None]) -> None:
+        """``feed`` every sink; one that fails is stopped, never the simulation."""
+        for sink in list(self.sinks):
+            try:
+                feed(sink)
+            except Exception as err:
+                self._stop_sink(sink, err)
+
+    def _stop_sink(self, sink: TelemetrySink, err: Exception, publish: bool = True) -> None:
+        """A failed sink: dropped, its output kept whole, one error line and (running) an event."""
+        self.sinks.remove(sink)
+        t = self._integrator.t
+        reason = f"{sink.target}: {failure_text(err)}; {sink.abandon()}"
+        self.get_logger().error(f"recording stopped at t = {t:.6g}: {reason}; the simulation goes on")
+        if publish:
+            self._publish_event(Event(EventKind.RECORDING_STOPPED, t, reason=reason))
 
     def close(self) -> None:
-        """Stop stepping, then flush and close the telemetry writers."""
+        """Stop stepping, then flush and close the telemetry writers (a failure: logged, never raised)."""
         self.stop_stepping()
         # a tick holds the lock: never close a sink in the middle of one (bounded, never a hang)
         locked = self._lock.acquire(timeout=5.0)
         try:
-            for sink in self.sinks:
-                sink.close()
+            for sink in list(self.sinks):
+                try:
+                    sink.close()
+                except Exception as err:   # shutting down: the log line, no event
+                    self._stop_sink(sink, err, publish=False)
             self.sinks.clear()
         finally:
             if locked:

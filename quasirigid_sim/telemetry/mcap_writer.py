@@ -10,6 +10,12 @@ SIGKILLed writer leaves a file an MCAP reader decodes up to the last flush;
 :meth:`McapWriter.close` (SIGINT/SIGTERM paths) writes rosbag2's ``rosbag2`` metadata record
 (``serialized_metadata``: the bag's metadata YAML, so ``ros2 bag info`` shows the distro and
 the per-topic counts), then the summary and index.
+
+A failed write (a full disk) stops the file, not its writer's caller for good: the file is
+cut back to the end of its last whole chunk (:class:`~quasirigid_sim.telemetry.sink.WholeFile`),
+the error goes to the caller once, and later writes are ignored. Such a file is what a SIGKILL
+leaves (no summary: there is no room for one): `quasirigid-sim replay` reads it and
+`quasirigid-sim recover` makes it whole.
 """
 
 from __future__ import annotations
@@ -23,9 +29,10 @@ from mcap.writer import CompressionType, Writer
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 
-from ..core.outputs import open_output
+from ..core.parameters import ParameterError
 from .records import BagTopic
 from .schemas import schema_text
+from .sink import WholeFile
 
 #: rosbag2's "infinite" duration in offered_qos_profiles
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}
@@ -96,9 +103,16 @@ class McapWriter:
     def __init__(self, path: str | Path, flush_interval: float = 0.5, chunk_size: int = 1024 * 1024,
                  overwrite: bool = False, name: str = "mcap") -> None:
         self.path = Path(path)
-        self._stream = open_output(name, self.path, overwrite)   # ParameterError names ``name``
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.target = f"{name} {path}"
+        self._file = WholeFile(name, self.path, overwrite)   # ParameterError names ``name``
+        self._writer = Writer(self._file.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=LIBRARY)
+        try:   # a disk already full is a refused start, like an unwritable path
+            self._file.commit()
+        except OSError as err:
+            self._file.abandon()
+            self.path.unlink(missing_ok=True)
+            raise ParameterError(name, str(path), f"a writable path ({err.strerror})") from None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
@@ -109,6 +123,7 @@ class McapWriter:
         self._lock = threading.Lock()
         self.message_count = 0
         self.closed = False
+        self._kept = (0, 0)   # messages and last log time (ns) up to the last whole chunk on disk
 
     def add_channel(self, topic: str, type_name: str, qos: list[QoSProfile] | str) -> None:
         """Register ``topic`` of ``pkg/msg/Type`` with its offered QoS profiles."""
@@ -134,21 +149,30 @@ class McapWriter:
         with self._lock:
             if self.closed:
                 return
-            seq = self._sequence[topic]
-            self._sequence[topic] = seq + 1
-            self._writer.add_message(channel_id=self._channels[topic], log_time=log_time_ns, data=data,
-                                     publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-                                     sequence=seq)
-            self.message_count += 1
-            if not self._times:
-                self._times = [log_time_ns, log_time_ns]
-            else:
-                self._times[0] = min(self._times[0], log_time_ns)
-                self._times[1] = max(self._times[1], log_time_ns)
-            now = time.monotonic()
-            if now - self._last_flush >= self._flush_interval:
-                self._writer.flush()   # closes the chunk: readable even after SIGKILL
-                self._last_flush = now
+            try:
+                self._add_locked(topic, data, log_time_ns, publish_time_ns)
+            except Exception:
+                self._abandon_locked()
+                raise
+
+    def _add_locked(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
+        seq = self._sequence[topic]
+        self._sequence[topic] = seq + 1
+        self._writer.add_message(channel_id=self._channels[topic], log_time=log_time_ns, data=data,
+                                 publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+                                 sequence=seq)
+        self.message_count += 1
+        if not self._times:
+            self._times = [log_time_ns, log_time_ns]
+        else:
+            self._times[0] = min(self._times[0], log_time_ns)
+            self._times[1] = max(self._times[1], log_time_ns)
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_interval:
+            self._writer.flush()   # closes the chunk: readable even after SIGKILL
+            self._file.commit()
+            self._kept = (self.message_count, self._times[1])
+            self._last_flush = now
 
     def write_message(self, topic: str, msg: Any, t: float) -> None:
         """Serialize and append a message at simulation time ``t`` (seconds)."""
@@ -159,10 +183,30 @@ class McapWriter:
         with self._lock:
             if self.closed:
                 return
+            try:
+                self._writer.add_metadata("rosbag2", {"serialized_metadata": self._bag_metadata()})
+                self._writer.finish()
+                self._file.close()
+            except Exception:
+                self._abandon_locked()
+                raise
             self.closed = True
-            self._writer.add_metadata("rosbag2", {"serialized_metadata": self._bag_metadata()})
-            self._writer.finish()
-            self._stream.close()
+            self._kept = (self.message_count, self._times[1] if self._times else 0)
+
+    def abandon(self) -> str:
+        """Stop after a failure: the file cut back to its last whole chunk; what it kept, in words."""
+        with self._lock:
+            if not self.closed:
+                self._abandon_locked()
+            messages, last_ns = self._kept
+            if self._file.abandoned:
+                return (f"kept {messages} messages up to t = {last_ns * 1e-9:.6g} ({self._file.committed} bytes, "
+                        "no summary: `quasirigid-sim replay` reads it, `quasirigid-sim recover` makes it whole)")
+            return f"complete with {messages} messages"
+
+    def _abandon_locked(self) -> None:
+        self.closed = True
+        self._file.abandon()
 
     def _bag_metadata(self) -> str:
         start, end = self._times or [0, 0]

@@ -30,6 +30,7 @@ class TopicRecorder:
                  name: str = "mcap", params: SimParameters | None = None) -> None:
         self.resolved = resolved or default_resolution()
         self.writer = McapWriter(path, overwrite=overwrite, name=name)
+        self.target = self.writer.target
         if params is not None:   # replay reads mass and S from here
             self.writer.add_metadata(PARAMETERS_METADATA, {"parameters": json.dumps(params.as_mapping())})
         for topic in messages.TOPICS:
@@ -51,6 +52,10 @@ class TopicRecorder:
     def close(self) -> None:
         """Finish the file (summary and index)."""
         self.writer.close()
+
+    def abandon(self) -> str:
+        """Stop after a failure, the file whole up to its last chunk (the TelemetrySink interface)."""
+        return self.writer.abandon()
 
 
 def write_trajectory(path: str | Path, traj: Trajectory, events: list[Event],

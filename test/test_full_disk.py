@@ -1,0 +1,110 @@
+"""A full disk stops a recording, never the simulation (a real tmpfs, real DDS, real readers)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+from test_node import NS, Collector, call
+
+#: the small disk of the issue (tmpfs rounds up to whole 4 KiB pages)
+SMALL_DISK = "300k"
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 300 KiB tmpfs at tmp_path/disk, unmounted at teardown (mounting needs root)."""
+    where = tmp_path / "disk"
+    where.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={SMALL_DISK}", "tmpfs", str(where)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a {SMALL_DISK} tmpfs here (needs root): {proc.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        if subprocess.run(["umount", str(where)], capture_output=True).returncode != 0:
+            subprocess.run(["umount", "-l", str(where)], capture_output=True)
+
+
+def free_bytes(where: Path) -> int:
+    st = os.statvfs(where)
+    return st.f_bavail * st.f_frsize
+
+
+def fill(where: Path, leave: int) -> None:
+    """Take all but ``leave`` bytes of the disk with a file of zeros."""
+    with open(where / "filler", "wb") as fh:
+        fh.write(b"\0" * max(0, free_bytes(where) - leave))
+
+
+def error_lines(log: str) -> list[str]:
+    return [line for line in log.splitlines() if "[ERROR]" in line]
+
+
+def stopped_events(c: Collector) -> list[dict]:
+    return [e for e in c.events() if e["event"] == "recording_stopped"]
+
+
+def kept(reason: str) -> tuple[int, int]:
+    """(messages, bytes) the reason says the file kept."""
+    found = re.search(r"kept (\d+) messages up to t = \S+ \((\d+) bytes", reason)
+    assert found, reason
+    return int(found.group(1)), int(found.group(2))
+
+
+def read_without_summary(path: Path) -> int:
+    """Messages of a file with no summary, read by mcap's own reader to its end, every one decoded.
+
+    In file order: there is no summary, and a time-ordered merge would look for it first.
+    """
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader
+    from mcap_ros2.decoder import DecoderFactory
+
+    count = 0
+    with open(path, "rb") as fh:
+        reader = NonSeekingReader(fh, decoder_factories=[DecoderFactory()])
+        try:
+            for _, _, _, decoded in reader.iter_decoded_messages(log_time_order=False):
+                assert decoded is not None
+                count += 1
+        except EndOfFile:   # the file ends after a whole chunk, where the summary would begin
+            assert fh.tell() == path.stat().st_size
+    return count
+
+
+@pytest.mark.ros
+def test_a_full_disk_stops_the_mcap_recording_and_the_simulation_goes_on(probe, start_node, small_disk, tmp_path):
+    from std_srvs.srv import Trigger
+    from test_telemetry import _recover_and_read_back
+
+    path = small_disk / "run.mcap"
+    fill(small_disk, leave=150_000)     # a few seconds of recording at 100 Hz
+    node = start_node({"record_mcap": str(path)})
+    c = Collector(probe, {NS + "events", NS + "energy"})
+    assert c.spin_until(lambda: stopped_events(c), 60.0), (c.events(), node.log())
+    (stopped,) = stopped_events(c)
+    assert str(path) in stopped["reason"] and "No space left on device" in stopped["reason"], stopped
+    # the simulation and publishing go on: no blow-up, the energy still at ~100 Hz
+    before = c.count(NS + "energy")
+    c.spin_for(2.0)
+    assert c.count(NS + "energy") - before > 60
+    assert not [e for e in c.events() if e["event"] == "blow_up"], c.events()
+    reply = call(probe, Trigger, NS + "reset", Trigger.Request())
+    assert reply.success, reply.message
+    assert c.spin_until(lambda: any(e["event"] == "reset" for e in c.events()), 10.0)
+    assert node.stop() == 0, node.log()
+    log = node.log()
+    assert "Traceback" not in log and "blew up" not in log, log
+    (line,) = error_lines(log)
+    assert str(path) in line and "No space left on device" in line, log
+    # the file keeps every message up to its last whole chunk: mcap's own reader decodes each
+    messages, size = kept(stopped["reason"])
+    assert path.stat().st_size == size
+    assert read_without_summary(path) == messages > 1000
+    # chunks are closed every 0.5 s of wall time (real_time_factor 1: 0.5 s of simulation time)
+    _recover_and_read_back(path, tmp_path, stopped["time"], max_loss=0.5 + 0.1)
