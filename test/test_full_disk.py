@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -108,3 +109,39 @@ def test_a_full_disk_stops_the_mcap_recording_and_the_simulation_goes_on(probe, 
     assert read_without_summary(path) == messages > 1000
     # chunks are closed every 0.5 s of wall time (real_time_factor 1: 0.5 s of simulation time)
     _recover_and_read_back(path, tmp_path, stopped["time"], max_loss=0.5 + 0.1)
+
+
+@pytest.mark.ros
+def test_a_full_disk_stops_the_rerun_recording_and_the_mcap_recording_goes_on(probe, start_node, small_disk,
+                                                                               tmp_path):
+    from test_telemetry import entity_columns, rerun_cli, rosbags_read
+
+    rrd = small_disk / "live.rrd"
+    mcap = tmp_path / "run.mcap"   # on the big disk
+    fill(small_disk, leave=150_000)
+    node = start_node({"rerun": f"save:{rrd}", "record_mcap": str(mcap)})
+    c = Collector(probe, {NS + "events", NS + "energy"})
+    assert c.spin_until(lambda: stopped_events(c), 60.0), (c.events(), node.log())
+    (stopped,) = stopped_events(c)
+    assert f"save:{rrd}" in stopped["reason"] and "No space left on device" in stopped["reason"], stopped
+    before = c.count(NS + "energy")
+    c.spin_for(2.0)
+    assert c.count(NS + "energy") - before > 60
+    assert node.stop() == 0, node.log()
+    log = node.log()
+    assert "Traceback" not in log and "blew up" not in log and "re_log_encoding" not in log, log
+    (line,) = error_lines(log)
+    assert str(rrd) in line and "No space left on device" in line, log
+    # the .rrd is whole up to its last write: rerun reads it, and optimize gives it the footer verify wants
+    found = re.search(r"kept its first (\d+) bytes", stopped["reason"])
+    assert found and rrd.stat().st_size == int(found.group(1)) > 0, stopped
+    whole = tmp_path / "whole.rrd"
+    optimized = rerun_cli("rrd", "optimize", rrd, "-o", whole)
+    assert optimized.returncode == 0, optimized.stderr
+    assert rerun_cli("rrd", "verify", whole).returncode == 0
+    assert {"/world/body", "/plots/energy/K_rot"} <= set(entity_columns(whole))
+    # the MCAP recording went on to the end, with the event in it
+    topics, _, _ = rosbags_read(mcap)
+    recorded = [json.loads(m.data) for _, m in topics[NS + "events"]]
+    assert [e["reason"] for e in recorded if e["event"] == "recording_stopped"] == [stopped["reason"]]
+    assert max(t for t, _ in topics[NS + "pose"]) * 1e-9 > stopped["time"] + 1.0

@@ -138,8 +138,7 @@ def test_rerun_sink_logs_ticks_and_events_from_the_samples(tmp_path):
         sink.tick(sample, builder.build(sample))       # no /clock-last ordering needed any more
     flip = Event(EventKind.FLIP, 1.2, direction=1)
     sink.event(flip, messages.event_message(flip), 1.2)
-    sink.close()
-    sink.rec.disconnect()   # what sim_node's exit does (this process goes on)
+    sink.close()   # the .rrd is finished here, this process going on
     assert rerun_cli("rrd", "verify", rrd).returncode == 0
     columns = entity_columns(rrd)
     assert {"/world/body", "/plots/energy/K_rot", "/events"} <= set(columns)

@@ -190,7 +190,7 @@ class SimNode(Node):
 
             s = self.params.angular_momentum
             self.sinks.append(RerunSink(str(self._values["rerun"]), self.params.mass,
-                                        s / float(np.linalg.norm(s))))
+                                        s / float(np.linalg.norm(s)), overwrite=overwrite))
             self.get_logger().info(f"rerun: {self._values['rerun']}")
 
     # --- parameters ------------------------------------------------------

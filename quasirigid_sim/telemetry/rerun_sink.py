@@ -1,7 +1,16 @@
-"""Live rerun logging from sim_node (parameter ``rerun`` = ``save:PATH`` | ``connect:ADDRESS``)."""
+"""Live rerun logging from sim_node (parameter ``rerun`` = ``save:PATH`` | ``connect:ADDRESS``).
+
+``save:`` goes through a pipe that this process writes to the file (:class:`PipedFile`),
+not through rerun's own file writer: on a full disk rerun 0.41's writer only logs an error,
+and a flush in flight at that moment never returns (seen in 1 of 3 runs; the process then
+hangs at exit). Here the failure is ours to see: the file is cut back to its last whole
+write, rerun keeps writing into the pipe (drained, never blocked), and the sink raises.
+"""
 
 from __future__ import annotations
 
+import os
+import threading
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -12,12 +21,15 @@ from ..ros.messages import ENERGY_LABELS, Sample
 from .records import RecordedEvent, RunData
 from .rerun_layout import send_run
 from .rerun_viewer import DEFAULT_GRPC, new_recording
+from .sink import WholeFile
 
 #: ticks the live sink keeps for the traces (12 time units at 100 Hz and rtf ≥ 1.25)
 TRACE_HISTORY = 960
 
 
 RERUN_SPECS = "off | save:PATH.rrd | connect:ADDRESS"
+#: wall seconds close() waits for rerun to finish the stream (never a hang at exit)
+CLOSE_TIMEOUT = 10.0
 
 
 class _Tick(NamedTuple):
@@ -47,12 +59,63 @@ def parse_rerun_spec(spec: str) -> tuple[str, str]:
     raise ParameterError("rerun", spec, RERUN_SPECS)
 
 
+class PipedFile:
+    """An .rrd that rerun writes into a pipe and a thread of ours writes to the file, whole up to its last write.
+
+    ``rerun_path`` is the pipe's writing end as a path for rerun to open (Linux's
+    ``/proc/self/fd``). After a failed write the thread goes on draining the pipe, so rerun
+    never blocks; ``failure`` holds the error.
+    """
+
+    def __init__(self, path: Path, overwrite: bool = False) -> None:
+        self.file = WholeFile("rerun", path, overwrite)
+        self.failure: Exception | None = None
+        self._read_end, self._write_end = os.pipe()
+        self.rerun_path = Path(f"/proc/self/fd/{self._write_end}")
+        self._thread = threading.Thread(target=self._pump, name="rerun_file", daemon=True)
+        self._thread.start()
+
+    def opened(self) -> None:
+        """rerun has opened the pipe: ours to close (the thread ends when rerun closes its end)."""
+        os.close(self._write_end)
+
+    def _pump(self) -> None:
+        while data := os.read(self._read_end, 1 << 16):
+            if self.failure is None:
+                try:
+                    self.file.write(data)
+                    self.file.commit()
+                except Exception as err:
+                    self.failure = err
+                    self.file.abandon()
+        os.close(self._read_end)
+        if self.failure is None:
+            try:
+                self.file.close()
+            except Exception as err:
+                self.failure = err
+                self.file.abandon()
+
+    def finished(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for rerun to close the stream and the file to be written."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
 class RerunSink:
     """Live rerun logging from sim_node: buffers ticks, sends them as columns."""
 
-    def __init__(self, spec: str, mass: float, s_hat: np.ndarray, flush_every: int = 10) -> None:
+    def __init__(self, spec: str, mass: float, s_hat: np.ndarray, flush_every: int = 10,
+                 overwrite: bool = False) -> None:
         kind, arg = parse_rerun_spec(spec)
-        self.rec = new_recording(rrd=Path(arg)) if kind == "save" else new_recording(connect=arg)
+        self.target = f"rerun {spec}"
+        self.file: PipedFile | None = None
+        if kind == "save":
+            self.file = PipedFile(Path(arg), overwrite)
+            self.rec = new_recording(rrd=self.file.rerun_path)
+            self.file.opened()
+        else:
+            self.rec = new_recording(connect=arg)
         self.mass = mass
         self.s_hat = s_hat
         self.flush_every = flush_every
@@ -62,7 +125,12 @@ class RerunSink:
         self._events: list[RecordedEvent] = []
 
     def tick(self, sample: Sample, messages: Any) -> None:
-        """One tick, from its numbers (the TelemetrySink interface; the messages are not read)."""
+        """One tick, from its numbers (the TelemetrySink interface; the messages are not read).
+
+        Raises the file's failure (a full disk), once it has happened.
+        """
+        if self.file is not None and self.file.failure is not None:
+            raise self.file.failure
         # copies: the sample's arrays may be views of the integrator's state
         self._pending.append(_Tick(sample.t, *(np.array(getattr(sample, f), dtype=float) for f in _Tick._fields[1:])))
         if len(self._pending) >= self.flush_every:
@@ -87,10 +155,30 @@ class RerunSink:
         self._events = []
 
     def close(self) -> None:
-        """Flush the buffered ticks to the stream (the node's exit then finishes the .rrd).
+        """Send the buffered ticks; ``save:`` then finishes the .rrd (footer) and raises its failure, if any.
 
-        Not ``disconnect()`` here: under load it was seen to keep sim_node from exiting (once,
-        cause not found), while a flush and the process exit have always completed the file.
+        ``connect:`` only flushes: a ``disconnect()`` of rerun's own file writer was once seen
+        to keep sim_node from exiting; into our pipe, rerun's calls let the draining thread run.
         """
         self.flush()
-        self.rec.flush()
+        if self.file is None:
+            self.rec.flush()
+            return
+        self.rec.flush(timeout_sec=CLOSE_TIMEOUT)
+        self.rec.disconnect()   # rerun writes the footer and closes its end of the pipe
+        if not self.file.finished(CLOSE_TIMEOUT):
+            raise TimeoutError(f"rerun did not finish the stream within {CLOSE_TIMEOUT:g} s")
+        if self.file.failure is not None:
+            raise self.file.failure
+
+    def abandon(self) -> str:
+        """Stop after a failure (the TelemetrySink interface): the .rrd is whole up to its last write."""
+        if self.file is None:
+            return "nothing kept on this machine"
+        try:
+            self.rec.disconnect()   # the thread drains what rerun still writes
+        except Exception:
+            pass
+        kept = self.file.file.abandon()
+        return (f"kept its first {kept} bytes (no footer: rerun opens it as it is, "
+                f"`rerun rrd optimize {self.file.file.path} -o whole.rrd` adds one)")
