@@ -145,3 +145,59 @@ def test_a_full_disk_stops_the_rerun_recording_and_the_mcap_recording_goes_on(pr
     recorded = [json.loads(m.data) for _, m in topics[NS + "events"]]
     assert [e["reason"] for e in recorded if e["event"] == "recording_stopped"] == [stopped["reason"]]
     assert max(t for t, _ in topics[NS + "pose"]) * 1e-9 > stopped["time"] + 1.0
+
+
+@pytest.mark.ros
+def test_recorder_node_on_a_full_disk_stops_recording_says_so_and_exits_0(probe, start_node, small_disk):
+    from ros_support import spin_until
+
+    path = small_disk / "rec.mcap"
+    fill(small_disk, leave=150_000)
+    sim = start_node({"real_time_factor": 1.0})
+    recorder = start_node({"output": str(path)}, executable="recorder_node")
+    assert spin_until(probe, lambda: "recording stopped" in recorder.log(), 60.0, probe.executor_for_test), \
+        recorder.log()
+    probe_wait = spin_until(probe, lambda: not recorder.alive(), 2.0, probe.executor_for_test)
+    assert not probe_wait and sim.alive()      # both still up
+    assert recorder.stop() == 0, recorder.log()
+    log = recorder.log()
+    assert "Traceback" not in log, log
+    (line,) = error_lines(log)
+    assert str(path) in line and "No space left on device" in line, log
+    messages, size = kept(line)
+    assert path.stat().st_size == size
+    assert read_without_summary(path) == messages > 1000
+
+
+def test_a_summary_with_no_room_leaves_the_file_whole_up_to_its_last_chunk(small_disk):
+    from std_msgs.msg import String
+
+    from quasirigid_sim.telemetry.mcap_writer import McapWriter
+
+    path = small_disk / "x.mcap"
+    writer = McapWriter(path, flush_interval=0.0)    # every message closes a chunk
+    writer.add_channel("/x", "std_msgs/msg/String", "")
+    for k in range(200):
+        writer.write_message("/x", String(data=f"message {k}"), 0.01 * k)
+    fill(small_disk, leave=0)
+    with pytest.raises(OSError) as failure:
+        writer.close()
+    assert failure.value.errno == 28                 # ENOSPC: no room for the summary
+    said = writer.abandon()
+    assert said.startswith("kept 200 messages up to t = 1.99 ("), said
+    assert path.stat().st_size == kept(said)[1]
+    assert read_without_summary(path) == 200
+    writer.write_message("/x", String(data="after"), 2.0)   # ignored, never raised
+    assert path.stat().st_size == kept(said)[1]
+
+
+@pytest.mark.ros
+def test_a_disk_full_at_start_up_is_one_line_and_exit_2(start_node, small_disk):
+    path = small_disk / "run.mcap"
+    fill(small_disk, leave=0)
+    node = start_node({"record_mcap": str(path)})
+    node.proc.wait(30)
+    assert node.proc.returncode == 2, node.log()
+    log = node.log()
+    assert len(log.strip().splitlines()) == 1 and "'record_mcap'" in log and "No space left on device" in log, log
+    assert not path.exists()    # nothing left behind to refuse the next start

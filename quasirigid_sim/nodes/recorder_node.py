@@ -13,6 +13,10 @@ when ``use_sim_time`` is true (the default here), so a recording of
 Parameters: ``output`` (path; an existing file is refused unless ``overwrite:=true``), ``topics`` (names; unset = every topic under
 ``/quasirigid_sim`` plus ``/clock``; topics that appear later are picked up
 as they are discovered).
+
+A failed write (a full disk) stops the recording, not the node: one error line, the file cut
+back to its last whole chunk (``quasirigid-sim recover`` makes it whole), and the node stays
+up, recording nothing, until Ctrl-C / SIGTERM (exit 0).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..ros.lifecycle import run_node
 from ..telemetry.mcap_read import message_class
 from ..telemetry.mcap_writer import McapWriter, qos_yaml
+from ..telemetry.sink import failure_text
 
 DEFAULT_PREFIX = "/quasirigid_sim/"
 
@@ -96,11 +101,26 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def _record(self, topic: str, data: bytes) -> None:
-        self._writer.write_serialized(topic, data, self.get_clock().now().nanoseconds)
+        if self._writer.closed:
+            return
+        try:
+            self._writer.write_serialized(topic, data, self.get_clock().now().nanoseconds)
+        except Exception as err:
+            self._stopped(err)
+
+    def _stopped(self, err: Exception, running: bool = True) -> None:
+        self._discover_timer.cancel()
+        self.get_logger().error(f"recording stopped: {self._writer.target}: {failure_text(err)}; "
+                                f"{self._writer.abandon()}" + ("; recording nothing until Ctrl-C" if running else ""))
 
     def close(self) -> None:
-        """Finish the MCAP file (summary and index)."""
-        self._writer.close()
+        """Finish the MCAP file (summary and index); a failure is logged, never raised."""
+        if self._writer.closed:
+            return
+        try:
+            self._writer.close()
+        except Exception as err:
+            self._stopped(err, running=False)
 
 
 def main(args: list[str] | None = None) -> int:
