@@ -201,3 +201,23 @@ def test_a_disk_full_at_start_up_is_one_line_and_exit_2(start_node, small_disk):
     log = node.log()
     assert len(log.strip().splitlines()) == 1 and "'record_mcap'" in log and "No space left on device" in log, log
     assert not path.exists()    # nothing left behind to refuse the next start
+
+
+@pytest.mark.ros
+def test_sigint_as_the_disk_fills_exits_0_with_the_file_whole(probe, start_node, small_disk):
+    # the disk fills just before Ctrl-C: the summary written at close has no room (or the next chunk
+    # had none, if it came first): either way one error line, exit 0, the file whole to its last chunk
+    path = small_disk / "run.mcap"
+    node = start_node({"record_mcap": str(path)})
+    c = Collector(probe, {"/clock"})
+    c.wait_matched()
+    assert c.spin_until(lambda: c.clock()[-1] > 1.0, 20.0)
+    fill(small_disk, leave=0)
+    assert node.stop() == 0, node.log()
+    log = node.log()
+    assert "Traceback" not in log, log
+    (line,) = error_lines(log)
+    assert "No space left on device" in line, log
+    messages, size = kept(line)
+    assert path.stat().st_size == size
+    assert read_without_summary(path) == messages > 500

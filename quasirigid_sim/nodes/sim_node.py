@@ -380,7 +380,8 @@ class SimNode(Node):
         self.sinks.remove(sink)
         t = self._integrator.t
         reason = f"{sink.target}: {failure_text(err)}; {sink.abandon()}"
-        self.get_logger().error(f"recording stopped at t = {t:.6g}: {reason}; the simulation goes on")
+        self.get_logger().error(f"recording stopped at t = {t:.6g}: {reason}"
+                                + ("; the simulation goes on" if publish else " (closing)"))
         if publish:
             self._publish_event(Event(EventKind.RECORDING_STOPPED, t, reason=reason))
 
