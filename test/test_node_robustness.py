@@ -121,3 +121,37 @@ def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(prob
     before, t0 = light.count(NS + "orientation"), time.monotonic()
     light.spin_for(2.0)
     assert light.count(NS + "orientation") - before >= 0.6 * 100.0 * (time.monotonic() - t0)
+
+
+@pytest.mark.parametrize("factor", [1e-300, math.nextafter(1e-7, 0.0)])
+def test_a_real_time_factor_too_small_to_advance_the_clock_is_refused_at_start(start_node, factor):
+    node = start_node({"real_time_factor": factor})
+    node.proc.wait(30)
+    log = node.log()
+    assert node.proc.returncode == 2, log
+    assert len(log.strip().splitlines()) == 1 and "Traceback" not in log, log
+    assert "'real_time_factor'" in log and "[1e-7, 1e6] at publish_rate 100 Hz" in log, log
+
+
+def test_at_the_smallest_real_time_factor_every_tick_advances_the_stamps_by_1_ns(probe, start_node):
+    from quasirigid_sim.ros.parameters import smallest_real_time_factor
+
+    edge = smallest_real_time_factor(100.0)
+    node = start_node({"real_time_factor": edge})
+    c = Collector(probe, {NS + "pose"})
+    c.wait_matched()
+    c.spin_for(1.0)
+    ns = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in c.messages[NS + "pose"]]
+    steps = np.diff(ns)
+    # keep-last 10: a busy probe may miss a tick (2 ns), never see one twice or out of order (0)
+    assert len(ns) > 30 and steps.min() >= 1 and np.median(steps) == 1, steps
+    # just past the edge, and the 1e-300, are refused while running; the node goes on
+    for factor in (math.nextafter(edge, 0.0), 1e-300):
+        (result,) = set_parameters(probe, {"real_time_factor": factor})
+        assert not result.successful and "'real_time_factor'" in result.reason and "[1e-7, 1e6]" in result.reason
+    (result,) = set_parameters(probe, {"real_time_factor": 2 * edge})
+    assert result.successful, result.reason
+    before = len(c.messages[NS + "pose"])
+    assert c.spin_until(lambda: len(c.messages[NS + "pose"]) > before + 30, 10.0)
+    later = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in c.messages[NS + "pose"][before + 5:]]
+    assert np.median(np.diff(later)) == 2 and node.alive()

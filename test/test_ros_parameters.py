@@ -6,6 +6,7 @@ import re
 from array import array
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rclpy.parameter import Parameter, get_parameter_value
 
@@ -132,3 +133,51 @@ def test_rclpy_re_reads_a_double_without_a_dot_as_a_string():
     assert get_parameter_value(str(1e-10)).string_value == "1e-10"
     assert get_parameter_value(str(None)).string_value == "None"
     assert get_parameter_value(str(0.5)).double_value == 0.5
+
+
+def _node_values(**changes) -> dict:
+    from quasirigid_sim.ros.parameters import DECLARATIONS
+
+    return {**{d.name: d.default for d in DECLARATIONS}, **changes}
+
+
+@pytest.mark.parametrize("rate", [0.1, 1.0, 7.0, 30.0, 50.0, 100.0, 1000.0])
+def test_the_smallest_real_time_factor_advances_every_stamp_and_the_next_double_down_is_refused(rate):
+    import math
+
+    from quasirigid_sim.ros.messages import stamp_ns
+    from quasirigid_sim.ros.parameters import smallest_real_time_factor, validate_values
+
+    edge = smallest_real_time_factor(rate)
+    assert edge == float(f"{rate * 1e-9:.6g}")           # the decimal value publish_rate x 1 ns itself
+    validate_values(_node_values(publish_rate=rate, real_time_factor=edge))
+    # ticks as the node steps them (t + real_time_factor / publish_rate): every stamp 1 ns on
+    t, stamps = 0.0, []
+    for _ in range(20_000):
+        t = t + edge / rate
+        stamps.append(stamp_ns(t))
+    assert set(np.diff(stamps)) == {1} and stamps[0] == 1
+    for below in (math.nextafter(edge, 0.0), 1e-300):
+        with pytest.raises(ParameterError, match="'real_time_factor'.*0 \\(as fast as possible\\) or"):
+            validate_values(_node_values(publish_rate=rate, real_time_factor=below))
+    validate_values(_node_values(publish_rate=rate, real_time_factor=0.0))   # as fast as possible
+
+
+def test_far_out_in_simulation_time_a_tick_must_also_be_a_step_of_a_double():
+    from quasirigid_sim.ros.parameters import smallest_real_time_factor, validate_values
+
+    t = 2e7   # reached in 20 s at real_time_factor 1e6; a double's step there is 3.7 ns
+    assert t + 1e-7 / 100.0 == t                        # 1 ns per tick would stop the clock here
+    edge = smallest_real_time_factor(100.0, t)
+    assert t + edge / 100.0 > t
+    with pytest.raises(ParameterError, match="t = 2e\\+07 s"):
+        validate_values(_node_values(real_time_factor=1e-7), t)
+    validate_values(_node_values(real_time_factor=1e-7))   # fine again after ~/reset (t = 0)
+
+
+def test_the_descriptor_and_readme_state_the_smallest_real_time_factor():
+    from quasirigid_sim.ros.parameters import DECLARATION_BY_NAME, smallest_real_time_factor
+
+    text = core.number_text(smallest_real_time_factor(100.0))
+    assert f"publish_rate x 1 ns ({text} at 100 Hz)" in DECLARATION_BY_NAME["real_time_factor"].descriptor().description
+    assert f"publish_rate × 1 ns ({text} at 100 Hz" in _readme_rows()["real_time_factor"]

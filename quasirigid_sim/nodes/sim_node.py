@@ -206,7 +206,7 @@ class SimNode(Node):
                     raise ParameterError(p.name, None, "not deletable" + (
                         "; set [] to go back to the isotropic / default form" if decl.optional else ""))
                 candidate[p.name] = check_type(decl, p)
-            validate_values(candidate)
+            validate_values(candidate, self._integrator.t)
         except ParameterError as err:
             return _refused(err)
         return SetParametersResult(successful=True)

@@ -80,10 +80,19 @@ AXIS_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.75, 0.1, 1.0), (0.15, 0.35, 0.95, 1.0
 IMU_VARIANCE = 1e-12
 
 
+#: builtin_interfaces/Time (every stamp, /clock) and MCAP log times count nanoseconds
+STAMPS_PER_SECOND = 1_000_000_000
+
+
+def stamp_ns(t: float) -> int:
+    """Simulation time in seconds as the nearest whole nanosecond."""
+    return int(round(t * STAMPS_PER_SECOND))
+
+
 def stamp(t: float) -> Time:
     """Simulation time in seconds as builtin_interfaces/Time."""
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    sec, nanosec = divmod(stamp_ns(t), STAMPS_PER_SECOND)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def _labelled(values, labels: tuple[str, ...], name: str) -> Float64MultiArray:

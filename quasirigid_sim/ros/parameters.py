@@ -48,6 +48,7 @@ from ..core.parameters import (
     number_text,
     range_text,
 )
+from .messages import STAMPS_PER_SECOND
 
 
 class Applies(str, enum.Enum):
@@ -143,6 +144,25 @@ PUBLISH_RATE_RANGE = (0.1, 1000.0)
 #: 10× the largest factor sustained at 100 Hz (1e5, bench_node.py; 3e5 was not): a margin, reported
 #: by falling_behind when not reached
 REAL_TIME_FACTOR_MAX = 1e6
+#: the start-up default of publish_rate (the descriptor's example of the smallest real_time_factor)
+DEFAULT_PUBLISH_RATE = 100.0
+
+
+def smallest_real_time_factor(publish_rate: float, t: float = 0.0) -> float:
+    """The smallest real_time_factor > 0 whose tick still advances the clock at simulation time ``t``.
+
+    A tick advances simulation time by real_time_factor / publish_rate. The stamps count
+    nanoseconds, so a tick needs at least 1 ns: publish_rate × 1 ns (1e-7 at 100 Hz; as a
+    division, so that this is the decimal value itself). Past t ≈ 4.5e6 s a double's own step
+    at t exceeds 1 ns, and a tick must be at least that step.
+    """
+    return max(publish_rate / STAMPS_PER_SECOND, publish_rate * math.ulp(t))
+
+
+def _real_time_factor_text() -> str:
+    return (f"simulation time per wall time; 0 = as fast as possible; otherwise at least publish_rate x 1 ns "
+            f"({number_text(smallest_real_time_factor(DEFAULT_PUBLISH_RATE))} at "
+            f"{DEFAULT_PUBLISH_RATE:g} Hz): a tick must advance the clock, whose stamps count nanoseconds")
 
 
 def _triple(values) -> list[float]:
@@ -184,10 +204,9 @@ DECLARATIONS = (
                   f"{list(EXACT_SOURCE_ROTVEC)} (unstable: e2 exactly on S)"),
     NodeParameter("rtol", _CORE.rtol, "double", RESET, "integrator relative tolerance", *RTOL_RANGE),
     NodeParameter("atol", _CORE.atol, "double", RESET, "integrator absolute tolerance", *ATOL_RANGE),
-    NodeParameter("publish_rate", 100.0, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
+    NodeParameter("publish_rate", DEFAULT_PUBLISH_RATE, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
                   *PUBLISH_RATE_RANGE),
-    NodeParameter("real_time_factor", 1.0, "double", RUNTIME,
-                  "simulation time per wall time; 0 = as fast as possible", 0.0, REAL_TIME_FACTOR_MAX),
+    NodeParameter("real_time_factor", 1.0, "double", RUNTIME, _real_time_factor_text(), 0.0, REAL_TIME_FACTOR_MAX),
     NodeParameter("frame_id", "world", "string", READ_ONLY, "lab frame of pose, markers, angular velocity"),
     NodeParameter("record_mcap", "", "string", READ_ONLY,
                   "if not empty: write every published message to this MCAP file"),
@@ -306,6 +325,19 @@ def model_mapping(values: dict[str, Any]) -> dict[str, Any]:
     return {k: values[k] for k in MODEL_KEYS if values.get(k) is not None}
 
 
-def validate_values(values: dict[str, Any]) -> SimParameters:
-    """Validate a complete set of node parameter values with the core's rules."""
+def validate_values(values: dict[str, Any], t: float = 0.0) -> SimParameters:
+    """Validate a complete set of node parameter values (the core's rules, the clock's at time ``t``)."""
+    check_real_time_factor(values, t)
     return SimParameters.from_mapping(model_mapping(values))
+
+
+def check_real_time_factor(values: dict[str, Any], t: float = 0.0) -> None:
+    """ParameterError if real_time_factor > 0 is too small for a tick to advance the clock at ``t``."""
+    factor, rate = float(values["real_time_factor"]), float(values["publish_rate"])
+    smallest = smallest_real_time_factor(rate, t)
+    if 0.0 < factor < smallest:
+        at = f" and t = {t:g} s (a double's step there)" if smallest > rate / STAMPS_PER_SECOND else ""
+        raise ParameterError("real_time_factor", factor, (
+            f"0 (as fast as possible) or a double in {range_text(smallest, REAL_TIME_FACTOR_MAX)} at publish_rate "
+            f"{rate:g} Hz{at}: a tick, real_time_factor / publish_rate of simulation time, must advance "
+            "the clock, whose stamps count nanoseconds"))

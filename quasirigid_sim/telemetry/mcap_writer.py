@@ -30,6 +30,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 
 from ..core.parameters import ParameterError
+from ..ros.messages import stamp_ns
 from .records import BagTopic
 from .schemas import schema_text
 from .sink import WholeFile
@@ -176,7 +177,7 @@ class McapWriter:
 
     def write_message(self, topic: str, msg: Any, t: float) -> None:
         """Serialize and append a message at simulation time ``t`` (seconds)."""
-        self.write_serialized(topic, serialize_message(msg), int(round(t * 1e9)))
+        self.write_serialized(topic, serialize_message(msg), stamp_ns(t))
 
     def close(self) -> None:
         """Write the summary and index and close the file (idempotent)."""
