@@ -80,7 +80,7 @@ def read_without_summary(path: Path) -> int:
 
 @pytest.mark.ros
 def test_a_full_disk_stops_the_mcap_recording_and_the_simulation_goes_on(probe, start_node, small_disk, tmp_path):
-    from std_srvs.srv import Trigger
+    from std_srvs.srv import SetBool, Trigger
     from test_telemetry import _recover_and_read_back
 
     path = small_disk / "run.mcap"
@@ -95,6 +95,8 @@ def test_a_full_disk_stops_the_mcap_recording_and_the_simulation_goes_on(probe, 
     c.spin_for(2.0)
     assert c.count(NS + "energy") - before > 60
     assert not [e for e in c.events() if e["event"] == "blow_up"], c.events()
+    for paused in (True, False):
+        assert call(probe, SetBool, NS + "pause", SetBool.Request(data=paused)).success
     reply = call(probe, Trigger, NS + "reset", Trigger.Request())
     assert reply.success, reply.message
     assert c.spin_until(lambda: any(e["event"] == "reset" for e in c.events()), 10.0)

@@ -2,8 +2,8 @@
 
 ``save:`` goes through a pipe that this process writes to the file (:class:`PipedFile`),
 not through rerun's own file writer: on a full disk rerun 0.41's writer only logs an error,
-and a flush in flight at that moment never returns (seen in 1 of 3 runs; the process then
-hangs at exit). Here the failure is ours to see: the file is cut back to its last whole
+and a flush in flight at that moment never returns (a script flushing while it logs hung at
+exit in 10 of 38 runs: rerun's forwarding thread waits for a writer thread that has died). Here the failure is ours to see: the file is cut back to its last whole
 write, rerun keeps writing into the pipe (drained, never blocked), and the sink raises.
 """
 
