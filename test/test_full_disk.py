@@ -223,3 +223,23 @@ def test_sigint_as_the_disk_fills_exits_0_with_the_file_whole(probe, start_node,
     messages, size = kept(line)
     assert path.stat().st_size == size
     assert read_without_summary(path) == messages > 500
+
+
+@pytest.mark.ros
+def test_both_recordings_on_one_full_disk_stop_each_once(probe, start_node, small_disk):
+    rrd, mcap = small_disk / "live.rrd", small_disk / "run.mcap"
+    fill(small_disk, leave=150_000)
+    node = start_node({"rerun": f"save:{rrd}", "record_mcap": str(mcap)})
+    c = Collector(probe, {NS + "events", NS + "energy"})
+    assert c.spin_until(lambda: len(stopped_events(c)) == 2, 60.0), (c.events(), node.log())
+    reasons = sorted(e["reason"] for e in stopped_events(c))
+    assert reasons[0].startswith(f"record_mcap {mcap}: ") and reasons[1].startswith(f"rerun save:{rrd}: "), reasons
+    before = c.count(NS + "energy")
+    c.spin_for(2.0)
+    assert c.count(NS + "energy") - before > 60 and len(stopped_events(c)) == 2
+    assert node.stop() == 0, node.log()
+    log = node.log()
+    assert "Traceback" not in log and "blew up" not in log, log
+    assert len(error_lines(log)) == 2, log
+    assert read_without_summary(mcap) == kept(reasons[0])[0]
+    assert f"kept its first {rrd.stat().st_size} bytes" in reasons[1]

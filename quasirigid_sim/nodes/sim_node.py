@@ -370,6 +370,8 @@ class SimNode(Node):
     def _to_sinks(self, feed: Callable[[TelemetrySink], None]) -> None:
         """``feed`` every sink; one that fails is stopped, never the simulation."""
         for sink in list(self.sinks):
+            if sink not in self.sinks:
+                continue   # stopped meanwhile, by the event of another one's stop
             try:
                 feed(sink)
             except Exception as err:
@@ -377,6 +379,8 @@ class SimNode(Node):
 
     def _stop_sink(self, sink: TelemetrySink, err: Exception, publish: bool = True) -> None:
         """A failed sink: dropped, its output kept whole, one error line and (running) an event."""
+        if sink not in self.sinks:
+            return
         self.sinks.remove(sink)
         t = self._integrator.t
         reason = f"{sink.target}: {failure_text(err)}; {sink.abandon()}"
