@@ -261,10 +261,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     start = time.monotonic()
     out, scan = replay(Path(args.mcap), rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
                        until=args.until, overwrite=args.overwrite)
-    print(f"read {args.mcap}: {scan.salvage_text()}")
+    headline, *damage = scan.report()
+    print(f"read {args.mcap}: {headline}")
+    for line in damage:
+        print(f"  {line}")
     if out is not None:
-        print(f"wrote {out} in {time.monotonic() - start:.2f} s")
-    return 0
+        print(f"wrote {out} in {time.monotonic() - start:.2f} s{' (verified messages only)' if damage else ''}")
+    return 1 if scan.lost else 0   # 1: messages were left out, the rest written
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
@@ -276,9 +279,13 @@ def cmd_recover(args: argparse.Namespace) -> int:
     if Path(args.out).resolve() == Path(args.mcap).resolve():
         raise ParameterError("out", args.out, "a path other than the input")
     scan = recover(Path(args.mcap), Path(args.out), overwrite=args.overwrite)
-    print(f"read {args.mcap}: {scan.salvage_text()}")
-    print(f"wrote {args.out}: {scan.messages} messages on {len(scan.channels)} channels, with summary and index")
-    return 0
+    headline, *damage = scan.report()
+    print(f"read {args.mcap}: {headline}")
+    for line in damage:
+        print(f"  {line}")
+    print(f"wrote {args.out}: {scan.messages} {'verified ' if damage else ''}messages on {len(scan.channels)} "
+          "channels, with summary and index")
+    return 1 if scan.lost else 0   # 1: messages were left out, the rest written
 
 
 def cmd_screenshot(args: argparse.Namespace) -> int:
