@@ -1,8 +1,9 @@
 """Damaged recordings (issue 13, items 8-9): everything intact is salvaged, nothing damaged passes as good.
 
 Every file here is a real ``quasirigid-sim run --mcap`` recording (50 time units, 9009 messages in three
-zstd chunks), damaged byte by byte the way storage damages files; what replay and recover make of it is
-checked against the undamaged file read by mcap's own reader (CRCs validated) and by rosbags.
+zstd chunks, or more when the writer's half-second flush falls inside the run on a loaded machine),
+damaged byte by byte the way storage damages files; what replay and recover make of it is checked against
+the undamaged file read by mcap's own reader (CRCs validated) and by rosbags.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def original(tmp_path_factory) -> tuple[Path, Layout]:
     path = tmp_path_factory.mktemp("damaged") / "run50.mcap"
     assert main(["run", "--t-end", "50", "--dt-out", "0.05", "--mcap", str(path), "--no-progress"]) == 0
     layout = _layout(path)
-    assert len(layout.chunks) == 3 and len(layout.messages) == 9009   # the issue's file
+    assert len(layout.chunks) >= 3 and len(layout.messages) == 9009   # the issue's file (3 chunks unloaded)
     return path, layout
 
 
@@ -71,6 +72,19 @@ def _read_back(path: Path) -> tuple[set, int]:
     with AnyReader([path]) as reader:
         count = sum(1 for _ in reader.messages())
     return got, count
+
+
+def _chunk_spans(layout: Layout) -> list[tuple[int, int]]:
+    """Each chunk with its message indexes: [start, end) in the file."""
+    starts = [c.chunk_start_offset for c in layout.chunks]
+    last = layout.chunks[-1]
+    return list(zip(starts, starts[1:] + [last.chunk_start_offset + last.chunk_length + last.message_index_length],
+                    strict=True))
+
+
+def _keys(layout: Layout, k: int) -> set:
+    """The messages of chunk ``k`` (from 0) as (topic, sequence, log time, payload)."""
+    return {(layout.topics[m.channel_id], m.sequence, m.log_time, m.data) for m in layout.per_chunk[k]}
 
 
 def _data_offset(chunk) -> int:
@@ -130,7 +144,7 @@ def _ticks_outside(complete, chunks) -> np.ndarray:
 
 def test_a_flipped_bit_that_still_decompresses_is_left_out_named_and_not_laundered(original, tmp_path, capsys):
     path, layout = original
-    first = layout.chunks[0]
+    first, n = layout.chunks[0], len(layout.chunks)
     bad = _write(tmp_path, "bit", _flip_that_decompresses(layout.blob, first, random.Random(8), 1))
     lost = len(layout.per_chunk[0])
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
@@ -138,13 +152,12 @@ def test_a_flipped_bit_that_still_decompresses_is_left_out_named_and_not_launder
         assert rc == 1, text                                  # data had to be dropped
         assert "damaged" in text and "complete" not in text, text
         assert f"salvaged {9009 - lost} of 9009 messages" in text, text   # the summary's count
-        assert re.search(rf"chunk 1 of 3 .*{_span(first)}.*CRC.*{lost} messages lost", text), text
+        assert re.search(rf"chunk 1 of {n} .*{_span(first)}.*CRC.*{lost} messages lost", text), text
         assert "Traceback" not in text
     # only verified messages are written: each one byte for byte one of the original's
     got, count = _read_back(out)
     assert got <= layout.messages and len(got) == count == 9009 - lost
-    assert got == layout.messages - {(layout.topics[m.channel_id], m.sequence, m.log_time, m.data)
-                                     for m in layout.per_chunk[0]}
+    assert got == layout.messages - _keys(layout, 0)
     # replay: the ticks of the two intact chunks, on their own simulation times (not moved to t = 0)
     complete, _ = read_run(path)
     data, _ = read_run(bad)
@@ -164,7 +177,7 @@ def test_a_damaged_compression_field_is_named_and_the_data_it_verifies_kept(orig
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
         assert rc == 0, text                                   # nothing dropped: the CRC vouches for it
         assert "damaged" in text and "complete" not in text and "compression" in text, text
-        assert "chunk 2 of 3" in text and "9009 of 9009" in text, text
+        assert f"chunk 2 of {len(layout.chunks)}" in text and "9009 of 9009" in text, text
     got, count = _read_back(out)
     assert got == layout.messages and count == 9009
     complete, _ = read_run(path)
@@ -173,20 +186,23 @@ def test_a_damaged_compression_field_is_named_and_the_data_it_verifies_kept(orig
     np.testing.assert_array_equal(data.moments, complete.moments)
 
 
-def _duplicated(layout: Layout) -> bytes:
-    """Chunk 2 (with its message indexes) written twice."""
-    second, third = layout.chunks[1:]
-    blob = layout.blob
-    return blob[:third.chunk_start_offset] + blob[second.chunk_start_offset:third.chunk_start_offset] \
-        + blob[third.chunk_start_offset:]
+def _duplicated(layout: Layout, k: int = 1) -> bytes:
+    """Chunk ``k`` (from 0, with its message indexes) written twice."""
+    a, b = _chunk_spans(layout)[k]
+    return layout.blob[:b] + layout.blob[a:b] + layout.blob[b:]
 
 
-def _swapped(layout: Layout) -> bytes:
-    """Chunks 1 and 2 (each with its message indexes) in each other's place."""
-    first, second, third = layout.chunks
+def _swapped(layout: Layout, i: int = 0, j: int = 1) -> bytes:
+    """Chunks ``i`` < ``j`` (each with its message indexes) in each other's place."""
+    (a, b), (c, d) = _chunk_spans(layout)[i], _chunk_spans(layout)[j]
     blob = layout.blob
-    return blob[:first.chunk_start_offset] + blob[second.chunk_start_offset:third.chunk_start_offset] \
-        + blob[first.chunk_start_offset:second.chunk_start_offset] + blob[third.chunk_start_offset:]
+    return blob[:a] + blob[c:d] + blob[b:c] + blob[a:b] + blob[d:]
+
+
+def _cut_out(layout: Layout, k: int = 1) -> bytes:
+    """Chunk ``k`` (with its message indexes) gone."""
+    a, b = _chunk_spans(layout)[k]
+    return layout.blob[:a] + layout.blob[b:]
 
 
 @pytest.mark.parametrize("damage", [_duplicated, _swapped])
@@ -210,9 +226,7 @@ def test_duplicated_or_swapped_chunks_read_as_the_one_run_that_was_written(origi
 
 def test_a_chunk_cut_out_of_the_file_is_caught_by_the_summarys_counts(original, tmp_path, capsys):
     _, layout = original
-    second, third = layout.chunks[1:]
-    blob = layout.blob
-    bad = _write(tmp_path, "cut_out", blob[:second.chunk_start_offset] + blob[third.chunk_start_offset:])
+    bad = _write(tmp_path, "cut_out", _cut_out(layout))
     lost = len(layout.per_chunk[1])
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
@@ -231,14 +245,13 @@ def test_five_flipped_bytes_in_the_first_chunk_lose_that_chunk_only(original, tm
     for _ in range(5):
         damaged[_data_offset(first) + rng.randrange(first.compressed_size)] ^= 0xFF
     bad = _write(tmp_path, "five", damaged)
-    lost = len(layout.per_chunk[0])
-    assert 9009 - lost == 5256                            # the issue's numbers
+    lost = len(layout.per_chunk[0])      # 9009 - lost = 5256 in the issue's three chunks
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
-        assert rc == 1 and "salvaged 5256 of 9009 messages" in text, text
-        assert re.search(rf"chunk 1 of 3 .*{_span(first)}.*{lost} messages lost", text), text
+        assert rc == 1 and f"salvaged {9009 - lost} of 9009 messages" in text, text
+        assert re.search(rf"chunk 1 of {len(layout.chunks)} .*{_span(first)}.*{lost} messages lost", text), text
     got, count = _read_back(out)
-    assert got <= layout.messages and len(got) == count == 5256
+    assert got == layout.messages - _keys(layout, 0) and count == 9009 - lost
     complete, _ = read_run(path)
     data, _ = read_run(bad)
     np.testing.assert_array_equal(data.t, _ticks_outside(complete, [first]))
@@ -249,15 +262,14 @@ def test_a_destroyed_chunk_header_is_skipped_to_the_next_chunk(original, tmp_pat
     """With the index, salvage jumps to the next chunk it names; without it (a killed writer's file),
     to the next chunk record found by its opcode."""
     _, layout = original
-    first, second, third = layout.chunks
+    first, second, third = layout.chunks[:3]
     damaged = bytearray(layout.blob)
     rng = random.Random(91)
     for k in range(48):        # opcode, length, times, sizes, CRC: all garbage
         damaged[second.chunk_start_offset + k] = rng.randrange(256)
     if not summary:            # cut where DataEnd starts: the data section only, as after SIGKILL
-        third_end = third.chunk_start_offset + third.chunk_length + third.message_index_length
         metadata = next(m for m in _metadata_indexes(layout) if m.name == "rosbag2")
-        damaged = damaged[:max(third_end, metadata.offset + metadata.length)]
+        damaged = damaged[:max(_chunk_spans(layout)[-1][1], metadata.offset + metadata.length)]
     bad = _write(tmp_path, "header", damaged)
     lost = len(layout.per_chunk[1])
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
@@ -268,9 +280,7 @@ def test_a_destroyed_chunk_header_is_skipped_to_the_next_chunk(original, tmp_pat
         when = _span(second) if summary else f"{first.message_end_time * 1e-9:.3f}–{third.message_start_time * 1e-9:.3f} s"
         assert re.search(rf"{second.chunk_start_offset}.*{when}.*{lost} messages lost", text), text
     got, count = _read_back(out)
-    assert got == layout.messages - {(layout.topics[m.channel_id], m.sequence, m.log_time, m.data)
-                                     for m in layout.per_chunk[1]}
-    assert count == 9009 - lost
+    assert got == layout.messages - _keys(layout, 1) and count == 9009 - lost
 
 
 def _metadata_indexes(layout: Layout) -> list:
@@ -343,3 +353,100 @@ def test_recover_writes_no_file_when_no_message_is_intact(tmp_path, capsys):
     assert rc == 2 and not (tmp_path / "out.mcap").exists(), text
     lines = text.strip().splitlines()
     assert len(lines) == 1 and "'mcap'" in lines[0] and "CRC" in lines[0] and "chunk 1 of 1" in lines[0], text
+
+
+# what held (issue 13): damaged files never traceback or hang; now also: never pass off damage as good
+
+def _fuzzed(layout: Layout, rng: random.Random) -> list[tuple[str, bytes, bool]]:
+    """(name, damaged bytes, is it a truncation) for every kind of damage, seeded."""
+    blob, n = layout.blob, len(layout.blob)
+    spans = _chunk_spans(layout)
+    cuts = [9, 60, spans[0][0] + 1, spans[1][0], spans[1][0] + 100, spans[2][1] - 1, n - 37, n - 1]
+    cuts += sorted(rng.randrange(8, n) for _ in range(6))
+    out = [(f"cut at {c}", blob[:c], True) for c in cuts]                        # 14 truncations
+    out.append(("zeroed footer", blob[:-37] + bytes(29) + blob[-8:], False))
+    out.append(("random bytes", blob[:8] + rng.randbytes(n - 8), False))
+    for size in (1, 16, 256, 4096):
+        at = rng.randrange(8, n - size)
+        out.append((f"{size} random bytes at {at}", blob[:at] + rng.randbytes(size) + blob[at + size:], False))
+    for flips in (1, 1, 2, 3, 5, 8, 20, 50, 200):
+        damaged = bytearray(blob)
+        for _ in range(flips):
+            damaged[rng.randrange(8, n)] ^= 1 << rng.randrange(8)
+        out.append((f"{flips} bit flips", bytes(damaged), False))
+    for at in [spans[k][0] + rng.randrange(48) for k in range(3)] + [rng.randrange(len(blob) - 400, len(blob))]:
+        damaged = bytearray(blob)   # a chunk's header fields; the summary
+        damaged[at] ^= 1 << rng.randrange(8)
+        out.append((f"a bit flip at {at}", bytes(damaged), False))
+    for k in range(3):
+        out.append((f"chunk {k + 1} twice", _duplicated(layout, k), False))
+        out.append((f"chunk {k + 1} cut out", _cut_out(layout, k), False))
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        out.append((f"chunks {i + 1} and {j + 1} swapped", _swapped(layout, i, j), False))
+    for _ in range(2):
+        at = rng.randrange(8, n)
+        out.append((f"a byte inserted at {at}", blob[:at] + rng.randbytes(1) + blob[at:], False))
+        out.append((f"a byte removed at {at}", blob[:at] + blob[at + 1:], False))
+    return out
+
+
+@pytest.mark.slow
+def test_fuzzed_damage_never_tracebacks_hangs_or_passes_off_damage_as_good(original, tmp_path, capsys):
+    import signal
+
+    _, layout = original
+    blob = layout.blob
+    summary_start = struct.unpack_from("<Q", blob, len(blob) - 8 - 20)[0]    # the footer's
+    spans = _chunk_spans(layout)
+    metadata = [(m.offset, m.offset + m.length) for m in _metadata_indexes(layout)]
+    variants = _fuzzed(layout, random.Random(20261213))
+    assert len(variants) >= 44
+
+    def hung(*_):
+        raise TimeoutError("no answer in 120 s")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    outcomes = []
+    try:
+        for k, (name, damaged, truncated) in enumerate(variants):
+            bad = _write(tmp_path, f"fuzz{k}", damaged)
+            out = tmp_path / f"fuzz{k}.recovered.mcap"
+            signal.alarm(120)
+            try:
+                rc_replay, replayed = _run_cli(capsys, "replay", bad, "--rrd", tmp_path / f"fuzz{k}.rrd")
+                rc_recover, recovered = _run_cli(capsys, "recover", bad, out)
+            finally:
+                signal.alarm(0)
+            outcomes.append((name, rc_replay, rc_recover))
+            for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
+                assert rc in (0, 1, 2) and "Traceback" not in text, (name, text)
+                assert rc != 2 or len(text.strip().splitlines()) == 1, (name, text)
+            if rc_recover == 2:
+                assert not out.exists(), name
+                continue
+            got, count = _read_back(out)
+            assert got <= layout.messages, name                       # nothing altered is written
+            assert count == len(got) == int(re.search(r"wrote .*: (\d+) ", recovered).group(1)), (name, recovered)
+            # every chunk whose bytes survived is salvaged, when its channels are defined somewhere intact
+            defined = blob[spans[0][0]:spans[0][1]] in damaged or damaged.endswith(blob[summary_start - 13:])
+            for (a, b), messages in zip(spans, layout.per_chunk, strict=True):
+                if defined and blob[a:b] in damaged:
+                    assert {(layout.topics[m.channel_id], m.sequence, m.log_time, m.data) for m in messages} <= got, \
+                        (name, recovered)
+            if rc_recover == 0 and not truncated:
+                assert got == layout.messages, (name, recovered)     # exit 0: nothing was lost
+            if "complete file" in replayed + recovered:   # only where MCAP has no check: metadata values
+                assert got == layout.messages and _differs_only_in(damaged, blob, metadata), (name, recovered)
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+    print("\n".join(f"{name}: replay {a}, recover {b}" for name, a, b in outcomes))
+    assert {rc for _, _, rc in outcomes} >= {0, 1, 2}     # the fuzz reaches every outcome
+
+
+def _differs_only_in(damaged: bytes, blob: bytes, spans: list[tuple[int, int]]) -> bool:
+    """Whether ``damaged`` is ``blob`` but for bytes inside ``spans`` (records MCAP gives no CRC; this
+    project's writers leave the data section's CRC at 0)."""
+    if len(damaged) != len(blob):
+        return False
+    changed = np.nonzero(np.frombuffer(damaged, np.uint8) != np.frombuffer(blob, np.uint8))[0]
+    return all(any(a <= i < b for a, b in spans) for i in changed)

@@ -54,6 +54,8 @@ COMPRESSIONS = ("zstd", "lz4", "")
 MAX_CHUNK = 4 * 2**30
 _CHUNK_FIELDS = struct.Struct("<QQQII")      # start, end, uncompressed size, CRC, compression length
 _MESSAGE_FIELDS = struct.Struct("<HIQQ")     # channel, sequence, log time, publish time
+_RECORD_HEADER = struct.Struct("<BQ")        # opcode, length
+_INDEX_ENTRY = struct.Struct("<QQ")          # a message index entry: log time, offset in the chunk
 #: records that may end the data section's records, and that salvage resynchronises on
 _RESYNC = re.compile(b"[%s]" % bytes([Opcode.CHUNK, Opcode.METADATA, Opcode.DATA_END]))
 _SUMMARY_OPCODES = {Opcode.SCHEMA, Opcode.CHANNEL, Opcode.STATISTICS, Opcode.CHUNK_INDEX,
@@ -198,15 +200,6 @@ def _unpack(buf: Any, chunk: _Chunk, compression: str | None = None) -> tuple[by
     raise _Unreadable(why)
 
 
-def _chunk_records(data: bytes) -> Iterator[tuple[int, memoryview]]:
-    """(opcode, body) of each record in a chunk's records."""
-    view, pos = memoryview(data), 0
-    while pos < len(data):
-        opcode, start, stop = _record(data, pos, len(data))
-        yield opcode, view[start:stop]
-        pos = stop
-
-
 @dataclasses.dataclass
 class _Block:
     """Messages read together: one verified chunk, or a run of messages outside chunks; in file order."""
@@ -216,17 +209,49 @@ class _Block:
     chunk: _Chunk | None = None
     compression: str = ""
     first_sequence: dict[int, int] = dataclasses.field(default_factory=dict)   # channel → its lowest here
+    last_sequence: dict[int, int] = dataclasses.field(default_factory=dict)    # channel → its highest here
+    index_crc: dict[int, int] = dataclasses.field(default_factory=dict)   # channel → CRC of its message index
     messages: int = 0
     start_time: int | None = None
     end_time: int | None = None
 
     def take(self, channel_id: int, sequence: int, log_time: int) -> None:
-        """Count one message."""
-        seq = self.first_sequence.get(channel_id)
-        self.first_sequence[channel_id] = sequence if seq is None else min(seq, sequence)
+        """Count one message outside chunks."""
+        self.first_sequence[channel_id] = min(self.first_sequence.get(channel_id, sequence), sequence)
+        self.last_sequence[channel_id] = max(self.last_sequence.get(channel_id, sequence), sequence)
         self.messages += 1
         self.start_time = log_time if self.start_time is None else min(self.start_time, log_time)
         self.end_time = log_time if self.end_time is None else max(self.end_time, log_time)
+
+    def indexes(self, channel_id: int, crc: int) -> bool:
+        """Whether a message index record (its channel, the CRC of its entries) indexes this chunk."""
+        return self.index_crc.get(channel_id) == crc
+
+
+def _message_index(body: bytes) -> tuple[int, int, int]:
+    """(channel, entries, CRC of the entries) of a message index record, checked against its layout."""
+    if len(body) < 6:
+        raise _Unreadable("a message index record shorter than its fields")
+    channel_id, length = struct.unpack_from("<HI", body)
+    if length != len(body) - 6 or length % 16:
+        raise _Unreadable("a message index record whose entries do not fill it")
+    return channel_id, length // 16, zlib.crc32(body[6:])
+
+
+def _overlapping(blocks: list[_Block]) -> set[int]:
+    """Ids of the blocks whose sequence numbers on some channel overlap another block's: only their
+    messages can be duplicates (all of them, for writers that number every message 0)."""
+    out: set[int] = set()
+    channels = {c for b in blocks for c in b.first_sequence}
+    for channel in channels:
+        having = sorted((b for b in blocks if channel in b.first_sequence), key=lambda b: b.first_sequence[channel])
+        reach: _Block | None = None    # the block reaching highest so far
+        for block in having:
+            if reach is not None and block.first_sequence[channel] <= reach.last_sequence[channel]:
+                out |= {id(block), id(reach)}
+            if reach is None or block.last_sequence[channel] > reach.last_sequence[channel]:
+                reach = block
+    return out
 
 
 def _write_order(a: _Block, b: _Block) -> int:
@@ -279,6 +304,14 @@ def _summary_at(buf: Any, start: int, end: int) -> _Summary:
         pos = stop
 
 
+def _footer_summary_start(buf: Any, end: int) -> int | None:
+    """Where the footer says the summary starts (None: no footer there)."""
+    footer_at = end - 8 - 29
+    if footer_at < 8 or bytes(buf[end - 8:end]) != MAGIC or buf[footer_at] != Opcode.FOOTER:
+        return None
+    return struct.unpack_from("<Q", buf, footer_at + 9)[0]
+
+
 def _summary_by_footer(buf: Any, end: int) -> _Summary | str | None:
     """The summary where the footer says it is; why not (text), or None if the file has no footer."""
     footer_at = end - 8 - 29
@@ -299,9 +332,9 @@ def _seconds(ns: int | None) -> str:
     return "-" if ns is None else f"{ns * 1e-9:.3f}"
 
 
-def _count_message_indexes(buf: Any, start: int, stop: int) -> int | None:
-    """Messages counted by the message index records in ``buf[start:stop]``, found by their exact layout
-    (None if there is none): what a chunk that could not be read held."""
+def _count_message_indexes(buf: Any, start: int, stop: int, verified: list[_Block]) -> int | None:
+    """Messages counted by the message index records in ``buf[start:stop]``, found by their exact layout,
+    but for those of ``verified`` blocks (None if there is none): what a chunk that could not be read held."""
     count, found, pos = 0, False, start
     while True:
         pos = buf.find(bytes([Opcode.MESSAGE_INDEX]), pos, stop)
@@ -309,11 +342,10 @@ def _count_message_indexes(buf: Any, start: int, stop: int) -> int | None:
             return count if found else None
         try:
             opcode, body, end = _record(buf, pos, stop)
-            if end - body < 6 or struct.unpack_from("<I", buf, body + 2)[0] != end - body - 6 \
-                    or (end - body - 6) % 16:
-                raise _Unreadable("not a message index")
-            count += (end - body - 6) // 16
-            found = True
+            channel_id, entries, crc = _message_index(bytes(buf[body:end]))
+            if not any(block.indexes(channel_id, crc) for block in verified):
+                count += entries
+                found = True
             pos = end
         except _Unreadable:
             pos += 1
@@ -331,6 +363,7 @@ class _Loss:
     start_time: int | None = None
     end_time: int | None = None
     messages: int | None = None     # what it held, as its message indexes count it
+    tail: str = ""                  # a chunk left out: why the records after it (to ``end``) did not read
 
 
 class McapScan:
@@ -369,8 +402,12 @@ class McapScan:
         self._last_left_out: _Loss | None = None   # a chunk left out, whose message indexes follow it
         self._data_end = False
         self._footer_problem: str | None = None
+        self._footer_points_to: int | None = None   # the summary's start, as the footer says
         self._metadata_at: dict[int, tuple[str, int]] = {}   # offset → (name, record length)
         self._undefined = 0                   # verified messages of channels no verified record defines
+        self._indexed: _Block | None = None   # the verified chunk whose message indexes follow
+        self._bad_indexes: list[int] = []     # where message index records do not index their chunk
+        self._data_crc_failed = False
         self._repeats: list[tuple[_Block, int]] = []
 
     # -- reading
@@ -401,6 +438,7 @@ class McapScan:
         if end < 8 + 9 or bytes(buf[:8]) != MAGIC:
             raise ParameterError("mcap", str(self.path), NOT_MCAP)
         by_footer = _summary_by_footer(buf, end)
+        self._footer_points_to = _footer_summary_start(buf, end)
         if isinstance(by_footer, _Summary):
             self._summary, self._index_trusted = by_footer, True
         elif by_footer is not None:
@@ -443,12 +481,18 @@ class McapScan:
             self._notes.append(f"a record with the private opcode 0x{opcode:02x} ({stop - pos} bytes at byte "
                                f"{pos}) skipped: this project's writers write none")
             return stop
-        if opcode not in (Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA, Opcode.MESSAGE_INDEX,
-                          Opcode.ATTACHMENT, Opcode.DATA_END):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._take_message_index(_message_index(bytes(buf[body:stop])), pos)
+            return stop
+        if opcode not in (Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA, Opcode.ATTACHMENT,
+                          Opcode.DATA_END):
             raise _Unreadable(f"a record with opcode 0x{opcode:02x}, which has no place in the data section")
+        self._indexed = None
         record = _parse(opcode, bytes(buf[body:stop]))
         if opcode == Opcode.DATA_END:
             self._last_left_out = None
+            if record.data_section_crc and zlib.crc32(buf[:pos]) != record.data_section_crc:
+                self._data_crc_failed = True
             return self._end_of_data(buf, stop, end)
         if opcode == Opcode.HEADER:
             if pos != 8:
@@ -461,9 +505,16 @@ class McapScan:
         elif opcode == Opcode.METADATA:
             self.metadata.append(record)
             self._metadata_at[pos] = (record.name, stop - pos)
-        elif opcode == Opcode.MESSAGE_INDEX and self._last_left_out is not None:
-            self._last_left_out.messages = (self._last_left_out.messages or 0) + len(record.records)
         return stop
+
+    def _take_message_index(self, index: tuple[int, int, int], pos: int) -> None:
+        """A message index record: it counts a chunk left out, or must index the verified chunk it follows
+        exactly (it carries no CRC; other readers seek by it)."""
+        channel_id, entries, crc = index
+        if self._last_left_out is not None:
+            self._last_left_out.messages = (self._last_left_out.messages or 0) + entries
+        elif self._indexed is None or not self._indexed.indexes(channel_id, crc):
+            self._bad_indexes.append(pos)
 
     def _take_chunk(self, buf: Any, pos: int, end: int) -> int:
         chunk = _chunk_header(buf, pos, end)
@@ -483,6 +534,7 @@ class McapScan:
             return chunk.end
         self._last_left_out = None
         self._blocks.append(block)
+        self._indexed = block
         self._unchecked += chunk.crc == 0
         if compression != chunk.compression:
             self._chunk_notes.append((pos, self._chunks_read, (
@@ -494,15 +546,36 @@ class McapScan:
         return chunk.end
 
     def _chunk_block(self, chunk: _Chunk, data: bytes, compression: str) -> _Block:
-        """A verified chunk's messages (channels, sequence numbers, times) and its definitions."""
+        """A verified chunk's messages (channels, sequence numbers, times, their index) and definitions."""
         block = _Block(chunk.offset, chunk.end, chunk, compression)
         definitions: dict[int, dict[int, Any]] = {Opcode.SCHEMA: {}, Opcode.CHANNEL: {}}
-        for opcode, body in _chunk_records(data):
+        first, last, index = block.first_sequence, block.last_sequence, {}
+        times = []
+        pos, size = 0, len(data)
+        while pos < size:   # one loop, no generator: this runs once per message of the file
+            opcode, length = _RECORD_HEADER.unpack_from(data, pos)
+            start, stop = pos + 9, pos + 9 + length
+            if stop > size:
+                raise _Unreadable("a record that runs past its chunk's end")
             if opcode == Opcode.MESSAGE:
-                block.take(*_message_fields(body)[:3])
+                if length < _MESSAGE_FIELDS.size:
+                    raise _Unreadable("a message record shorter than its fields")
+                channel_id, sequence, log_time, _ = _MESSAGE_FIELDS.unpack_from(data, start)
+                if channel_id in index:
+                    index[channel_id] += _INDEX_ENTRY.pack(log_time, pos)
+                    first[channel_id] = min(first[channel_id], sequence)
+                    last[channel_id] = max(last[channel_id], sequence)
+                else:
+                    index[channel_id] = bytearray(_INDEX_ENTRY.pack(log_time, pos))
+                    first[channel_id] = last[channel_id] = sequence
+                times.append(log_time)
             elif opcode in definitions:
-                record = _parse(opcode, bytes(body))
+                record = _parse(opcode, data[start:stop])
                 definitions[opcode][record.id] = record
+            pos = stop
+        block.index_crc = {c: zlib.crc32(entries) for c, entries in index.items()}
+        block.messages = len(times)
+        block.start_time, block.end_time = (min(times), max(times)) if times else (None, None)
         for sid, schema in definitions[Opcode.SCHEMA].items():
             self.schemas.setdefault(sid, schema)
         for cid, channel in definitions[Opcode.CHANNEL].items():
@@ -515,7 +588,10 @@ class McapScan:
         if buf[pos] != Opcode.CHUNK and _verifies(buf, pos, end, as_chunk=True):
             return self._take_chunk(buf, pos, end)     # a chunk whose opcode was damaged
         target, how = self._next_record(buf, pos, end)
-        self._last_left_out = None
+        left_out, self._last_left_out = self._last_left_out, None
+        if target is not None and left_out is not None and left_out.end == pos:
+            left_out.end, left_out.tail = target, why.args[0]    # its message indexes are in there
+            return target
         if target is not None:
             self._losses.append(_Loss(pos, target, why.args[0], how))
             return target
@@ -552,6 +628,8 @@ class McapScan:
         except _Unreadable as err:
             if bytes(buf[end - 8:end]) != MAGIC:
                 self.cut_off = start    # cut in the summary: every message is before it
+            elif start == self._footer_points_to:
+                self._footer_problem = f"the summary is unreadable ({err}): its counts and index are not used"
             else:
                 self._notes.append(f"the summary is unreadable ({err}): its counts and index are not used")
             return None
@@ -568,18 +646,20 @@ class McapScan:
             self._notes.append("chunks are not in the order they were written (their sequence numbers say "
                                "so): read in write order")
         seen: set[tuple[int, int, int, int]] = set()
+        overlapping = _overlapping(order)
         for block in order:
-            repeated = 0
+            repeated, check = 0, id(block) in overlapping
             for message in _block_messages(buf, block):
                 channel = self.channels.get(message.channel_id)
                 if channel is None:
                     self._undefined += 1
                     continue
-                key = (message.channel_id, message.sequence, message.log_time, zlib.crc32(message.data))
-                if key in seen:
-                    repeated += 1
-                    continue
-                seen.add(key)
+                if check:
+                    key = (message.channel_id, message.sequence, message.log_time, zlib.crc32(message.data))
+                    if key in seen:
+                        repeated += 1
+                        continue
+                    seen.add(key)
                 self.messages += 1
                 self.last_log_time = max(self.last_log_time or 0, message.log_time)
                 yield self.schemas.get(channel.schema_id), channel, message
@@ -596,6 +676,12 @@ class McapScan:
         damage += [f"{self._chunk_name(offset, ordinal)}: {what}" for offset, ordinal, what in self._chunk_notes]
         damage += self._missing_chunks()
         damage += self._metadata_mismatches()
+        if self._bad_indexes:
+            damage.append(f"{len(self._bad_indexes)} message index records (the first at byte "
+                          f"{self._bad_indexes[0]}) do not index their chunk: damaged (recover writes new ones)")
+        if self._data_crc_failed and not damage:
+            damage.append("the data section fails its CRC: a record without a CRC of its own (metadata, "
+                          "message index) is damaged")
         if self._undefined:
             damage.append(f"{self._undefined} verified messages are on channels whose definition was in "
                           "damaged records: left out")
@@ -641,7 +727,7 @@ class McapScan:
                 opcode, body, stop = _record(buf, offset, len(buf))
                 if opcode != Opcode.MESSAGE_INDEX:
                     return None
-                count += len(_parse(opcode, bytes(buf[body:stop])).records)
+                count += _message_index(bytes(buf[body:stop]))[1]
             except _Unreadable:
                 return None
         return count
@@ -656,23 +742,27 @@ class McapScan:
         bounded = False
         if self._index_trusted and loss.how and not entries:
             loss.messages = 0          # the index names no chunk there
+        if loss.messages is None and not loss.how:   # a chunk left out: what its message indexes count
+            loss.messages = _count_message_indexes(buf, loss.offset, loss.end, self._blocks)
         if loss.start_time is None:   # only its neighbours say when
             before = [b.end_time for b in self._blocks if b.end <= loss.offset and b.end_time is not None]
             after = [b.start_time for b in self._blocks if b.offset >= loss.end and b.start_time is not None]
             loss.start_time = before[-1] if before else None
             loss.end_time = after[0] if after else None
             if loss.messages is None:
-                loss.messages = _count_message_indexes(buf, loss.offset, loss.end)
+                loss.messages = _count_message_indexes(buf, loss.offset, loss.end, self._blocks)
             bounded = True
         if loss.messages is None:
             self._lost_unknown = True
             lost = "the messages it held are lost (how many, nothing says)"
         else:
             self._lost_known += loss.messages
-            lost = f"{loss.messages} messages lost"
+            lost = f"{loss.messages} messages lost" if loss.messages else "no message lost"
         span = f"{_seconds(loss.start_time)}–{_seconds(loss.end_time)} s"
         if not loss.how:
-            return f"{self._chunk_name(loss.offset, loss.ordinal, f'log time {span}')}: {loss.why}; left out, {lost}"
+            tail = f"; the records after it, to byte {loss.end}, do not read either ({loss.tail})" if loss.tail else ""
+            return (f"{self._chunk_name(loss.offset, loss.ordinal, f'log time {span}')}: {loss.why}; left out{tail}: "
+                    f"{lost}")
         if entries:
             names = ", ".join(self._chunk_name(c.chunk_start_offset, None) for c in entries[:-1])
             names += (", " if names else "") + self._chunk_name(entries[-1].chunk_start_offset, None,
@@ -782,10 +872,15 @@ def _block_messages(buf: Any, block: _Block) -> Iterator[records.Message]:
             _, body, pos = _record(buf, pos, block.end)
             yield _message(bytes(buf[body:pos]))
         return
-    data, _ = _unpack(buf, block.chunk, block.compression)
-    for opcode, body in _chunk_records(data):
+    data, _ = _unpack(buf, block.chunk, block.compression)   # verified in the first pass: parsed as it was
+    pos, size, fields = 0, len(data), _MESSAGE_FIELDS.size
+    while pos < size:
+        opcode, length = _RECORD_HEADER.unpack_from(data, pos)
         if opcode == Opcode.MESSAGE:
-            yield _message(body)
+            channel_id, sequence, log_time, publish_time = _MESSAGE_FIELDS.unpack_from(data, pos + 9)
+            yield records.Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                  publish_time=publish_time, data=data[pos + 9 + fields:pos + 9 + length])
+        pos += 9 + length
 
 
 def message_class(type_name: str) -> type:
@@ -946,7 +1041,7 @@ def recover(source: str | Path, target: str | Path, overwrite: bool = False) -> 
     # rosbag2's record counts the source's messages: kept only if the source was whole
     metadata = [r for r in scan.metadata if r.name != "rosbag2" or scan.complete]
     with open_output("out", target, overwrite) as fh:
-        writer = Writer(fh, compression=CompressionType.ZSTD)
+        writer = Writer(fh, compression=CompressionType.ZSTD, enable_data_crcs=True)   # metadata checked too
         writer.start(profile=profile, library=library)
         schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in scan.schemas.items()}
         channel_ids = {
