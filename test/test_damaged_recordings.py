@@ -26,6 +26,8 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from quasirigid_sim.cli import main
 from quasirigid_sim.telemetry.mcap_read import read_run
 
+pytestmark = pytest.mark.slow     # each test reads and recovers a 9009-message file, 1.5-4 s
+
 #: a chunk record: opcode, length, start, end, uncompressed size, CRC, then the compression string
 _CHUNK_FIXED = 1 + 8 + 8 + 8 + 8 + 4
 
@@ -390,7 +392,6 @@ def _fuzzed(layout: Layout, rng: random.Random) -> list[tuple[str, bytes, bool]]
     return out
 
 
-@pytest.mark.slow
 def test_fuzzed_damage_never_tracebacks_hangs_or_passes_off_damage_as_good(original, tmp_path, capsys):
     import signal
 

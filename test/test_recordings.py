@@ -173,3 +173,26 @@ def test_replay_spawn_without_a_display_is_refused_before_anything_starts(tmp_pa
     assert main(["replay", str(path), "--spawn"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "'spawn'" in err and "display" in err
+
+
+def test_a_chunk_that_fails_its_crc_is_left_out_and_replay_says_damaged(tmp_path, capsys):
+    """The quick check of issue 13 item 8 (test_damaged_recordings has the rest): a flipped bit that
+    zstd still decompresses is caught by the chunk's CRC, not passed off as a complete file."""
+    import random
+
+    from test_damaged_recordings import _flip_that_decompresses, _layout
+
+    path = tmp_path / "one.mcap"
+    _record_two_runs(path, SimParameters(initial_rotvec=np.array(TILT)), ticks=(100,))
+    layout = _layout(path)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(_flip_that_decompresses(layout.blob, layout.chunks[-1], random.Random(1), 1)))
+    lost = len(layout.per_chunk[-1])
+    # 1: the other chunks replayed; 2 (one line): the only chunk, with the channels, is gone
+    assert main(["replay", str(bad), "--rrd", str(tmp_path / "bad.rrd")]) == (1 if len(layout.chunks) > 1 else 2)
+    out = capsys.readouterr()
+    assert "complete" not in out.out + out.err and "CRC mismatch" in out.out + out.err
+    scan = McapScan(bad)
+    kept = list(scan.iter_messages())
+    assert scan.lost and not scan.complete and len(kept) == len(layout.messages) - lost
+    assert {(c.topic, m.sequence, m.log_time, m.data) for _, c, m in kept} <= layout.messages
