@@ -175,7 +175,7 @@ def test_replay_spawn_without_a_display_is_refused_before_anything_starts(tmp_pa
     assert err.count("\n") == 0 and "'spawn'" in err and "display" in err
 
 
-def test_a_chunk_that_fails_its_crc_is_left_out_and_replay_says_damaged(tmp_path, capsys):
+def test_a_chunk_that_fails_its_crc_is_left_out_and_recover_says_damaged(tmp_path, capsys):
     """The quick check of issue 13 item 8 (test_damaged_recordings has the rest): a flipped bit that
     zstd still decompresses is caught by the chunk's CRC, not passed off as a complete file."""
     import random
@@ -188,8 +188,9 @@ def test_a_chunk_that_fails_its_crc_is_left_out_and_replay_says_damaged(tmp_path
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(_flip_that_decompresses(layout.blob, layout.chunks[-1], random.Random(1), 1)))
     lost = len(layout.per_chunk[-1])
-    # 1: the other chunks replayed; 2 (one line): the only chunk, with the channels, is gone
-    assert main(["replay", str(bad), "--rrd", str(tmp_path / "bad.rrd")]) == (1 if len(layout.chunks) > 1 else 2)
+    # 1: the other chunks' messages written; 2 (one line, nothing written): the only chunk is gone
+    rc = main(["recover", str(bad), str(tmp_path / "out.mcap")])
+    assert rc == (1 if len(layout.chunks) > 1 else 2) and (tmp_path / "out.mcap").exists() == (rc == 1)
     out = capsys.readouterr()
     assert "complete" not in out.out + out.err and "CRC mismatch" in out.out + out.err
     scan = McapScan(bad)
