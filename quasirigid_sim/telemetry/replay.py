@@ -15,7 +15,8 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
            overwrite: bool = False) -> tuple[Path | None, McapScan]:
     """MCAP → rerun: write ``rrd`` (default next to the MCAP) and/or show it in a local viewer.
 
-    Reads a file cut short by a crash up to its last complete record; the scan says how much.
+    Reads a file cut short by a crash up to its last complete record, and of a damaged file only
+    what verifies; the scan says how much, and what was left out (``scan.lost``).
     """
     from ..core.outputs import check_output
 
