@@ -197,3 +197,40 @@ def test_a_chunk_that_fails_its_crc_is_left_out_and_recover_says_damaged(tmp_pat
     kept = list(scan.iter_messages())
     assert scan.lost and not scan.complete and len(kept) == len(layout.messages) - lost
     assert {(c.topic, m.sequence, m.log_time, m.data) for _, c, m in kept} <= layout.messages
+
+
+def test_unchunked_files_read_alike_and_recovered_files_guard_their_metadata_with_a_data_crc(tmp_path):
+    """Messages outside chunks (another writer's layout) read as the chunked original does; recover's
+    output carries a data-section CRC, so a flipped digit in the (CRC-less) parameters record shows."""
+    chunked = tmp_path / "chunked.mcap"
+    _record_two_runs(chunked, SimParameters(initial_rotvec=np.array(TILT)), ticks=(60,))
+    scan = McapScan(chunked)
+    records = list(scan.iter_messages())
+    flat = tmp_path / "flat.mcap"
+    with open(flat, "wb") as fh:
+        w = Writer(fh, use_chunking=False)
+        w.start(profile="ros2", library="test")
+        schema_ids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in scan.schemas.items()}
+        channel_ids = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id], c.metadata)
+                       for cid, c in scan.channels.items()}
+        for _, channel, m in records:
+            w.add_message(channel_ids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    original, _ = read_run(chunked)
+    data, flat_scan = read_run(flat)
+    assert flat_scan.complete and flat_scan.messages == len(records)
+    np.testing.assert_array_equal(data.t, original.t)
+    np.testing.assert_array_equal(data.quaternion, original.quaternion)
+
+    recovered = tmp_path / "recovered.mcap"
+    assert recover(chunked, recovered).complete
+    _, again = read_run(recovered)
+    assert again.complete                                       # its data-section CRC verifies
+    blob = bytearray(recovered.read_bytes())
+    at = blob.index(b'"mass": 1.0') + len(b'"mass": ')
+    blob[at] = ord("7")                                         # mass 7.0: still valid JSON
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(blob))
+    data, scan = read_run(damaged)
+    assert not scan.complete and not scan.lost and len(data) == 60
+    assert any("data section fails its CRC" in line for line in scan.damage), scan.damage

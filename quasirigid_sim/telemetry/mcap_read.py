@@ -285,7 +285,7 @@ def _summary_at(buf: Any, start: int, end: int) -> _Summary:
             footer = _parse(opcode, bytes(buf[body:stop]))
             if bytes(buf[stop:stop + 8]) != MAGIC or stop + 8 != end:
                 raise _Unreadable("the footer is not followed by the closing magic")
-            if footer.summary_crc and zlib.crc32(buf[start:stop - 4]) != footer.summary_crc:
+            if footer.summary_crc and _crc(buf, start, stop - 4) != footer.summary_crc:
                 raise _Unreadable("the summary fails its CRC")
             return found
         if opcode not in _SUMMARY_OPCODES:
@@ -326,6 +326,14 @@ def _summary_by_footer(buf: Any, end: int) -> _Summary | str | None:
         return _summary_at(buf, footer.summary_start, end)
     except _Unreadable as err:
         return str(err)
+
+
+def _crc(buf: Any, start: int, stop: int, step: int = 1 << 24) -> int:
+    """CRC-32 of ``buf[start:stop]``, 16 MiB at a time (a data section may be larger than memory)."""
+    crc = 0
+    for at in range(start, stop, step):
+        crc = zlib.crc32(buf[at:min(at + step, stop)], crc)
+    return crc
 
 
 def _seconds(ns: int | None) -> str:
@@ -467,7 +475,9 @@ class McapScan:
             return self._take_chunk(buf, pos, end)
         opcode, body, stop = _record(buf, pos, end)
         if opcode == Opcode.MESSAGE:   # a message outside chunks: runs of them are read as one block
-            fields = _message_fields(bytes(buf[body:stop]))
+            if stop - body < _MESSAGE_FIELDS.size:
+                raise _Unreadable("a message record shorter than its fields")
+            fields = _MESSAGE_FIELDS.unpack_from(buf, body)
             last = self._blocks[-1] if self._blocks else None
             if last is None or last.chunk is not None or last.end != pos:
                 last = _Block(pos, stop)
@@ -491,7 +501,7 @@ class McapScan:
         record = _parse(opcode, bytes(buf[body:stop]))
         if opcode == Opcode.DATA_END:
             self._last_left_out = None
-            if record.data_section_crc and zlib.crc32(buf[:pos]) != record.data_section_crc:
+            if record.data_section_crc and _crc(buf, 0, pos) != record.data_section_crc:
                 self._data_crc_failed = True
             return self._end_of_data(buf, stop, end)
         if opcode == Opcode.HEADER:
