@@ -212,7 +212,9 @@ def _add_replay(sub: Any) -> None:
     replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint",
                             description="Build a rerun recording of the tumbling body, its principal "
                             "axes and their traces, and the curves of Fig. 2 from an MCAP file "
-                            "written by sim_node, recorder_node or 'run --mcap'.")
+                            "written by sim_node, recorder_node or 'run --mcap'. Only messages whose chunk CRC "
+                            "verifies are used; exit 1 if damaged chunks had to be left out (the rest is "
+                            "written), 2 if nothing is intact.")
     replay.add_argument("mcap", metavar="FILE.mcap")
     replay.add_argument("--rrd", metavar="OUT.rrd", help="write a .rrd file (default FILE.rrd)")
     replay.add_argument("--spawn", action="store_true",
@@ -249,10 +251,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _add_recover(sub: Any) -> None:
     recover = sub.add_parser("recover", help="rewrite a recording cut short by a crash as a complete MCAP file",
-                             description="Read every complete record of FILE.mcap (a writer killed "
-                             "mid-recording leaves no summary or index) and write them to OUT.mcap with "
-                             "summary, statistics and chunk indexes, as 'mcap recover' / 'ros2 bag "
-                             "reindex' do. Schemas, channels, metadata and messages are kept as they were.")
+                             description="Write the verified messages of FILE.mcap (a writer killed "
+                             "mid-recording leaves no summary or index; a damaged chunk fails its CRC) to "
+                             "OUT.mcap with summary, statistics and chunk indexes, as 'mcap recover' / "
+                             "'ros2 bag reindex' do; schemas, channels and metadata are kept. Exit 1 if "
+                             "messages had to be left out, 2 if none is intact (nothing written).")
     recover.add_argument("mcap", metavar="FILE.mcap")
     recover.add_argument("out", metavar="OUT.mcap")
     recover.add_argument("--overwrite", action="store_true", help="replace an existing OUT.mcap")

@@ -106,7 +106,9 @@ class McapWriter:
         self.path = Path(path)
         self.target = f"{name} {path}"
         self._file = WholeFile(name, self.path, overwrite)   # ParameterError names ``name``
-        self._writer = Writer(self._file.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # the data-section CRC also covers the metadata records (the run's parameters): a flipped digit is caught
+        self._writer = Writer(self._file.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._writer.start(profile="ros2", library=LIBRARY)
         try:   # a disk already full is a refused start, like an unwritable path
             self._file.commit()
