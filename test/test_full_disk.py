@@ -243,3 +243,24 @@ def test_both_recordings_on_one_full_disk_stop_each_once(probe, start_node, smal
     assert len(error_lines(log)) == 2, log
     assert read_without_summary(mcap) == kept(reasons[0])[0]
     assert f"kept its first {rrd.stat().st_size} bytes" in reasons[1]
+
+
+@pytest.mark.slow
+def test_replay_onto_a_full_disk_is_one_line_and_keeps_the_rrd_whole_to_its_last_write(small_disk, tmp_path):
+    # rerun's own file writer raised "File-writer thread shut down prematurely" from flush(): a traceback
+    import sys
+
+    mcap = tmp_path / "e.mcap"
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    run = [sys.executable, "-m", "quasirigid_sim.cli"]
+    made = subprocess.run([*run, "run", "--t-end", "100", "--mcap", str(mcap), "--no-progress"], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr
+    rrd = small_disk / "e.rrd"
+    proc = subprocess.run([*run, "replay", str(mcap), "--rrd", str(rrd)], env=env, capture_output=True, text=True,
+                          timeout=120)
+    ours = [line for line in proc.stderr.splitlines() if line.startswith("quasirigid-sim")]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert len(ours) == 1 and "'rrd'" in ours[0] and "No space left on device" in ours[0], proc.stderr
+    found = re.search(r"its first (\d+) bytes were kept", ours[0])
+    assert found and int(found.group(1)) == rrd.stat().st_size > 100_000

@@ -8,7 +8,9 @@ import numpy as np
 
 from .mcap_read import McapScan, read_run
 from .rerun_layout import send_run
+from .rerun_sink import CLOSE_TIMEOUT, PipedFile
 from .rerun_viewer import DEFAULT_GRPC, new_recording, spawn_viewer
+from .sink import failure_text
 
 
 def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: float | None = None,
@@ -29,8 +31,12 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
     if spawn:
         spawn_viewer()
     recs = []
+    piped = None
     if target is not None:
-        recs.append(new_recording(rrd=target))
+        # through our pipe, not rerun's file writer: on a full disk that one hangs or raises mid-flush
+        piped = PipedFile(target, overwrite)
+        recs.append(new_recording(rrd=piped.rerun_path))
+        piped.opened()
     if spawn:
         recs.append(new_recording(connect=DEFAULT_GRPC))
     dt = float(np.median(np.diff(data.t))) if len(data.t) > 1 else 1.0
@@ -38,4 +44,19 @@ def replay(mcap: Path, rrd: Path | None = None, spawn: bool = False, until: floa
         send_run(rec, data, trace_every=max(1, round(0.1 / dt)))
         rec.flush()
         rec.disconnect()   # the .rrd is complete when replay returns, not only at process exit
+    if piped is not None:
+        _finished(piped)
     return target, scan
+
+
+def _finished(piped: PipedFile) -> None:
+    """Wait for the .rrd to be written; a failed write is ParameterError naming ``rrd`` and what was kept."""
+    from ..core.parameters import ParameterError
+
+    if not piped.finished(CLOSE_TIMEOUT):
+        raise ParameterError("rrd", str(piped.file.path), f"a file rerun finishes within {CLOSE_TIMEOUT:g} s")
+    if piped.failure is not None:
+        kept = piped.file.abandon()
+        raise ParameterError("rrd", str(piped.file.path),
+                             f"a writable place with room for the recording ({failure_text(piped.failure)}; "
+                             f"its first {kept} bytes were kept, without a footer)")
