@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -12,6 +13,31 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 from ..core.parameters import ParameterError
+
+_stop_requested = threading.Event()
+
+
+def request_shutdown(signum: int = signal.SIGINT, frame: Any = None) -> None:
+    """SIGINT handler: shut the default context down from another thread.
+
+    Python's default handler raises KeyboardInterrupt at any bytecode of the
+    main thread, which can tear a write in half (recorder_node writes in its
+    subscription callbacks). Shutting down here instead stops the executor
+    between callbacks, every write whole. Not in this thread: a Python signal
+    handler runs in the main thread between bytecodes, possibly while
+    ``Context.ok()`` holds the context's non-reentrant lock, which
+    ``try_shutdown`` takes too (a deadlock, seen as a recorder that ignored
+    Ctrl-C under load).
+    """
+    _stop_requested.set()
+    threading.Thread(target=_shutdown_quietly, name="sigint-shutdown", daemon=True).start()
+
+
+def _shutdown_quietly() -> None:
+    try:
+        rclpy.try_shutdown()
+    except Exception:   # before rclpy.init there is no context yet: run_node checks the flag after it
+        pass
 
 
 def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None = None) -> int:
@@ -22,16 +48,15 @@ def run_node(make_node: Callable[[], Any], program: str, args: list[str] | None 
     rclpy's global one is collected at exit and then prints a traceback from
     its guard condition.
     """
-    # Python's default SIGINT handler raises KeyboardInterrupt at any bytecode of the main thread,
-    # which can tear a write in half (recorder_node writes in its subscription callbacks). This one
-    # shuts the context down instead (as rclpy's own handler does, whichever runs first): the
-    # executor then stops between callbacks, with every write whole.
-    signal.signal(signal.SIGINT, lambda signum, frame: rclpy.try_shutdown())
+    signal.signal(signal.SIGINT, request_shutdown)
     try:
         rclpy.init(args=args)
     except Exception as err:   # rcl's own argument parsing: a bad --params-file, a bad --ros-args
         print(f"{program}: error: {_rcl_message(err)}", file=sys.stderr)
         return 2
+    if _stop_requested.is_set():
+        rclpy.try_shutdown()
+        return 0
     node = None
     status = 0
     executor = SingleThreadedExecutor()
