@@ -1,0 +1,75 @@
+"""Bit for bit what the core computed before the SIMD lanes (golden results of f7f864d, golden_runs.py).
+
+The batch's summary rows, simulate()'s trajectories and the node's tick-by-tick states
+(with d/γ/Σ changed between ticks) are compared as bytes, NaN = NaN.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from golden_runs import (
+    DT_OUT,
+    GOLDEN,
+    batch_groups,
+    node_cases,
+    node_failure,
+    node_record,
+    simulate_cases,
+    simulate_record,
+)
+
+from quasirigid_sim.core import layout as L
+from quasirigid_sim.core.batch import Bodies, run_batch
+from quasirigid_sim.core.summary import Verdict
+
+
+@pytest.fixture(scope="module")
+def golden():
+    with np.load(GOLDEN) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _groups(golden):
+    for k, (name, params, t_end, max_steps) in enumerate(batch_groups()):
+        bodies = Bodies.from_parameters(params)
+        # the inputs are those the golden rows were made from (else a parameter change, not the kernel, moved them)
+        assert np.array_equal(bodies.packed, golden[f"batch{k}_packed"]), name
+        assert np.array_equal(bodies.y0, golden[f"batch{k}_y0"]), name
+        yield name, bodies, t_end, max_steps, golden[f"batch{k}_rows"]
+
+
+def _differing(rows: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    same = (rows == ref) | (np.isnan(rows) & np.isnan(ref))
+    return np.nonzero(~same.all(axis=1))[0]
+
+
+def test_golden_sets_hold_every_verdict_and_the_reachable_solver_statuses(golden):
+    rows = np.concatenate([golden[f"batch{k}_rows"] for k in range(len(batch_groups()))])
+    assert len(rows) >= 400
+    assert set(rows[:, L.S_VERDICT].astype(int)) == {int(v) for v in Verdict}
+    # NONFINITE (1) is not reached by a valid body: an accepted step is finite (test_physics checks the test)
+    assert set(rows[:, L.S_STATUS].astype(int)) == {0, 2, 3, 4}
+
+
+def test_batch_rows_are_the_golden_rows_bit_for_bit(golden):
+    for name, bodies, t_end, max_steps, ref in _groups(golden):
+        rows = run_batch(bodies, t_end, DT_OUT, max_steps=max_steps)
+        bad = _differing(rows, ref)
+        assert bad.size == 0, f"{name}: {bad.size} of {len(ref)} rows differ, e.g. body {bad[:5]}"
+
+
+def test_simulate_trajectories_are_the_golden_ones_bit_for_bit(golden):
+    for k, (params, t_end) in enumerate(simulate_cases()):
+        got = simulate_record(params, t_end)
+        assert got[0] == golden["simulate_digest"][k], f"case {k}: trajectory differs ({params})"
+        assert got[1:] == list(golden["simulate_numbers"][k]), f"case {k}: steps, evaluations or blow-up differ"
+
+
+def test_node_ticks_with_parameter_changes_are_the_golden_ones_bit_for_bit(golden):
+    for k, params in enumerate(node_cases()):
+        got = node_record(params)
+        assert got[0] == golden["node_digest"][k, 0], f"body {k}: a state after some tick differs"
+        assert got[1:3] == list(golden["node_numbers"][k]), f"body {k}: steps or evaluations differ"
+        assert got[3] == golden["node_digest"][k, 1], f"body {k}: the sampled advance differs"
+    assert node_failure() == list(golden["node_failure"])
