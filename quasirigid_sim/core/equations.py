@@ -97,19 +97,47 @@ def quaternion_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
 # machine code as with the formulas written out (201 instructions, no call). Inlined at
 # numba-IR level, a helper that takes arrays brings reference-count calls on them
 # (rhs: 300 instructions, 8 calls; derived over 6001 samples 3× slower).
+#
+# Lanes: the batch advances S bodies at once in flat arrays indexed [row·S + lane]
+# (structure of arrays, :mod:`.lanes`); a single state vector is the case S = 1. The
+# helpers read slot ``j`` of a state array and lane ``l`` of a parameter array (the same
+# lane, or the j-th sample of lane l's step); both are 0 for a plain vector.
+
+#: the lane tag of a plain state vector: one lane (S = len(tag), a compile-time constant)
+ONE_LANE = (0,)
+
+
+@kernel
+def lane_quaternion_norm(y, S, j):  # pragma: no cover - compiled
+    """|q| of the quaternion (w, x, y, z) in slot j of the flat lane array y."""
+    w, x, yq, z = y[j], y[S + j], y[2 * S + j], y[3 * S + j]
+    return np.sqrt(w * w + x * x + yq * yq + z * z)
+
 
 @kernel
 def quaternion_norm(q):  # pragma: no cover - compiled
     """|q| of the quaternion (w, x, y, z) in q[0:4] (a state, a sample or a derived row)."""
-    return np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return lane_quaternion_norm(q, 1, 0)
+
+
+@kernel
+def lane_moments(y, j, p, lane, S):  # pragma: no cover - compiled
+    """M_α of slot j of the lane array y with lane l's parameters: r_α², or M^rest if rigid.
+
+    Both values are computed and one is selected (no branch), so a loop over lanes with
+    rigid and soft bodies mixed stays vectorized.
+    """
+    rigid = p[P_RIGID * S + lane] != 0.0
+    r0, r1, r2 = y[SHAPE_0 * S + j], y[(SHAPE_0 + 1) * S + j], y[(SHAPE_0 + 2) * S + j]
+    rest0, rest1, rest2 = p[P_REST * S + lane], p[(P_REST + 1) * S + lane], p[(P_REST + 2) * S + lane]
+    m0, m1, m2 = r0 * r0, r1 * r1, r2 * r2
+    return (rest0 if rigid else m0), (rest1 if rigid else m1), (rest2 if rigid else m2)
 
 
 @kernel
 def current_moments(y, p):  # pragma: no cover - compiled
     """M_α of state ``y``: r_α², or M^rest in Euler's rigid limit (p[P_RIGID])."""
-    if p[P_RIGID] != 0.0:
-        return p[P_REST], p[P_REST + 1], p[P_REST + 2]
-    return y[SHAPE_0] * y[SHAPE_0], y[SHAPE_0 + 1] * y[SHAPE_0 + 1], y[SHAPE_0 + 2] * y[SHAPE_0 + 2]
+    return lane_moments(y, 0, p, 0, 1)
 
 
 @kernel
@@ -136,42 +164,62 @@ def body_angular_momentum(w, x, y, z, s0, s1, s2):  # pragma: no cover - compile
 
 
 @kernel
+def rhs_lanes(tag, L, y, p, out):  # pragma: no cover - compiled
+    """dy/dt of every lane: out[k·S + l] from y[k·S + l] and p[k·S + l], l < L (S = len(tag)).
+
+    The dissipative (or, with p[P_RIGID], Euler's rigid) equations. S, the layout, is a
+    compile-time constant; L (= S) the runtime trip count: with a constant one LLVM
+    unrolls the lane loop fully and the unrolled code is not vectorized, with a runtime
+    one the loop is vectorized behind one alias check per pair of arrays. Branch-free
+    (the rigid case selects 0), so lanes of both kinds share the vector instructions.
+    """
+    S = len(tag)
+    for lane in range(L):
+        w, x, yq, z = y[lane], y[S + lane], y[2 * S + lane], y[3 * S + lane]
+        norm = lane_quaternion_norm(y, S, lane)
+        b0, b1, b2 = body_angular_momentum(w / norm, x / norm, yq / norm, z / norm,
+                                           p[P_S * S + lane], p[(P_S + 1) * S + lane], p[(P_S + 2) * S + lane])
+        rigid = p[P_RIGID * S + lane] != 0.0
+        m0, m1, m2 = lane_moments(y, lane, p, lane, S)
+        i0, i1, i2 = principal_inertia(m0, m1, m2)
+        o0, o1, o2 = b0 / i0, b1 / i1, b2 / i2          # Ω_p
+        c0 = o1 * b2 - o2 * b1                          # Ω_p × s = R (Ω × S)
+        c1 = o2 * b0 - o0 * b2
+        c2 = o0 * b1 - o1 * b0
+        d0, d1, d2 = p[P_D * S + lane], p[(P_D + 1) * S + lane], p[(P_D + 2) * S + lane]
+        a0, a1, a2 = o0 - d0 * c0, o1 - d1 * c1, o2 - d2 * c2   # ω, body frame
+        # dq/dt = ½ q ⊗ (0, ω); uses q itself so |q| is an exact invariant
+        out[lane] = 0.5 * (-x * a0 - yq * a1 - z * a2)
+        out[S + lane] = 0.5 * (w * a0 + yq * a2 - z * a1)
+        out[2 * S + lane] = 0.5 * (w * a1 + z * a0 - x * a2)
+        out[3 * S + lane] = 0.5 * (w * a2 + x * a1 - yq * a0)
+        omega_sq = o0 * o0 + o1 * o1 + o2 * o2
+        r0, r1, r2 = y[SHAPE_0 * S + lane], y[(SHAPE_0 + 1) * S + lane], y[(SHAPE_0 + 2) * S + lane]
+        v0, v1, v2 = y[SHAPE_RATE_0 * S + lane], y[(SHAPE_RATE_0 + 1) * S + lane], y[(SHAPE_RATE_0 + 2) * S + lane]
+        g0, g1, g2 = p[P_GAMMA * S + lane], p[(P_GAMMA + 1) * S + lane], p[(P_GAMMA + 2) * S + lane]
+        rest0, rest1, rest2 = p[P_REST * S + lane], p[(P_REST + 1) * S + lane], p[(P_REST + 2) * S + lane]
+        sigma0, sigma1, sigma2 = p[P_SIGMA * S + lane], p[(P_SIGMA + 1) * S + lane], p[(P_SIGMA + 2) * S + lane]
+        # dv/dt = r (|Ω_p|² − Ω_p,α²) − ½ r σ_α − γ v, σ_α = (M_α − M_rest)/Σ_α
+        q0 = r0 * (omega_sq - o0 * o0) - 0.5 * r0 * (m0 - rest0) / sigma0 - g0 * v0
+        q1 = r1 * (omega_sq - o1 * o1) - 0.5 * r1 * (m1 - rest1) / sigma1 - g1 * v1
+        q2 = r2 * (omega_sq - o2 * o2) - 0.5 * r2 * (m2 - rest2) / sigma2 - g2 * v2
+        diffusion = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
+        friction = 4.0 * (g0 * v0 * v0 + g1 * v1 * v1 + g2 * v2 * v2)
+        # a rigid body's shape stands still and dissipates nothing
+        out[SHAPE_0 * S + lane] = 0.0 if rigid else v0
+        out[(SHAPE_0 + 1) * S + lane] = 0.0 if rigid else v1
+        out[(SHAPE_0 + 2) * S + lane] = 0.0 if rigid else v2
+        out[SHAPE_RATE_0 * S + lane] = 0.0 if rigid else q0
+        out[(SHAPE_RATE_0 + 1) * S + lane] = 0.0 if rigid else q1
+        out[(SHAPE_RATE_0 + 2) * S + lane] = 0.0 if rigid else q2
+        out[E_DIFFUSION * S + lane] = 0.0 if rigid else diffusion
+        out[E_FRICTION * S + lane] = 0.0 if rigid else friction
+
+
+@kernel
 def rhs(y: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """dy/dt of the dissipative (or, with p[P_RIGID], Euler's rigid) equations."""
-    w, x, yq, z = y[0], y[1], y[2], y[3]
-    norm = quaternion_norm(y)
-    b0, b1, b2 = body_angular_momentum(w / norm, x / norm, yq / norm, z / norm, p[P_S], p[P_S + 1], p[P_S + 2])
-    rigid = p[P_RIGID] != 0.0
-    m0, m1, m2 = current_moments(y, p)
-    i0, i1, i2 = principal_inertia(m0, m1, m2)
-    o0, o1, o2 = b0 / i0, b1 / i1, b2 / i2          # Ω_p
-    c0 = o1 * b2 - o2 * b1                          # Ω_p × s = R (Ω × S)
-    c1 = o2 * b0 - o0 * b2
-    c2 = o0 * b1 - o1 * b0
-    d0, d1, d2 = p[P_D], p[P_D + 1], p[P_D + 2]
-    a0, a1, a2 = o0 - d0 * c0, o1 - d1 * c1, o2 - d2 * c2   # ω, body frame
-    # dq/dt = ½ q ⊗ (0, ω); uses q itself so |q| is an exact invariant
-    out[0] = 0.5 * (-x * a0 - yq * a1 - z * a2)
-    out[1] = 0.5 * (w * a0 + yq * a2 - z * a1)
-    out[2] = 0.5 * (w * a1 + z * a0 - x * a2)
-    out[3] = 0.5 * (w * a2 + x * a1 - yq * a0)
-    if rigid:
-        for k in range(SHAPE_0, N_STATE):
-            out[k] = 0.0
-        return
-    omega_sq = o0 * o0 + o1 * o1 + o2 * o2
-    r0, r1, r2 = y[SHAPE_0], y[SHAPE_0 + 1], y[SHAPE_0 + 2]
-    v0, v1, v2 = y[SHAPE_RATE_0], y[SHAPE_RATE_0 + 1], y[SHAPE_RATE_0 + 2]
-    g0, g1, g2 = p[P_GAMMA], p[P_GAMMA + 1], p[P_GAMMA + 2]
-    out[SHAPE_0] = v0
-    out[SHAPE_0 + 1] = v1
-    out[SHAPE_0 + 2] = v2
-    # dv/dt = r (|Ω_p|² − Ω_p,α²) − ½ r σ_α − γ v, σ_α = (M_α − M_rest)/Σ_α
-    out[SHAPE_RATE_0] = r0 * (omega_sq - o0 * o0) - 0.5 * r0 * (m0 - p[P_REST]) / p[P_SIGMA] - g0 * v0
-    out[SHAPE_RATE_0 + 1] = r1 * (omega_sq - o1 * o1) - 0.5 * r1 * (m1 - p[P_REST + 1]) / p[P_SIGMA + 1] - g1 * v1
-    out[SHAPE_RATE_0 + 2] = r2 * (omega_sq - o2 * o2) - 0.5 * r2 * (m2 - p[P_REST + 2]) / p[P_SIGMA + 2] - g2 * v2
-    out[E_DIFFUSION] = d0 * c0 * c0 + d1 * c1 * c1 + d2 * c2 * c2
-    out[E_FRICTION] = 4.0 * (g0 * v0 * v0 + g1 * v1 * v1 + g2 * v2 * v2)
+    """dy/dt of the dissipative (or, with p[P_RIGID], Euler's rigid) equations: one lane of rhs_lanes."""
+    rhs_lanes(ONE_LANE, 1, y, p, out)
 
 
 # --- derived quantities of samples (compiled, one pass) ---------------------
