@@ -210,17 +210,19 @@ def test_moments_past_their_energy_bound_are_their_own_typed_status():
     from quasirigid_sim.core import dop853
     from quasirigid_sim.core.equations import apply_moment_bound
     from quasirigid_sim.core.integrator import failure_reason
-    from quasirigid_sim.core.layout import P_MOMENT_LIMIT, SHAPE_0
+    from quasirigid_sim.core.layout import E_FRICTION, P_MOMENT_LIMIT, SHAPE_0
 
     params = SimParameters()
     y = initial_state(params)
     p = pack_parameters(params)
     apply_moment_bound(y, p)
-    K = np.zeros((dop853.N_K_ROWS, y.size))
-    inside, outside = y.copy(), y.copy()
+    inside, outside, overflowed = y.copy(), y.copy(), y.copy()
     outside[SHAPE_0] = np.sqrt(p[P_MOMENT_LIMIT] * 1.01)   # M₁ 1 % past its bound
-    assert dop853.accept(y.copy(), np.zeros_like(y), inside, K, p) == SolverStatus.OK
-    assert dop853.accept(y.copy(), np.zeros_like(y), outside, K, p) == SolverStatus.MOMENTS_UNBOUNDED
+    overflowed[E_FRICTION] = np.inf   # no valid body gets here (test_identity); the check must still hold
+    # the status of an accepted step's state (one lane: S = 1, lane 0)
+    assert dop853.state_status(inside, p, 1, 0) == SolverStatus.OK
+    assert dop853.state_status(outside, p, 1, 0) == SolverStatus.MOMENTS_UNBOUNDED
+    assert dop853.state_status(overflowed, p, 1, 0) == SolverStatus.NONFINITE
     assert "energy bound" in failure_reason(SolverStatus.MOMENTS_UNBOUNDED, outside, None)
 
 

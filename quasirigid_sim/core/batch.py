@@ -1,100 +1,48 @@
-"""Many independent bodies at once: compiled, on every core, summaries only.
+"""Many independent bodies at once: compiled, on SIMD lanes, on every core, summaries only.
 
 Each body has its own parameters, initial state and adaptive DOP853 step
-control (the same :mod:`.dop853` step as a single run), is sampled every
-``dt_out`` by dense output exactly as :func:`.run.simulate` samples it, and
-is summarised on the fly by :mod:`.summary` — no trajectory is kept, so the
-memory per body does not depend on t_end.
+control (the same :mod:`.dop853` step and :mod:`.lanes` driver loop as a single
+run), is sampled every ``dt_out`` by dense output exactly as :func:`.run.simulate`
+samples it, and is summarised on the fly by :mod:`.summary` — no trajectory is
+kept, so the memory per body does not depend on t_end. A body's row does not
+depend on the lanes, the threads, the order or its neighbours: bit for bit the
+row of a run on its own.
 
-Parallelism: threads over a ``nogil`` kernel, each taking the next small
-block of bodies. Why not numba ``prange``: the cost per body varies by 10× and
-more (a relaxed body, a stiff one, a step-limited one), and ``prange``
-splits the range statically; numba's default threading layer also aborts
-when a parallel function is entered from several threads at once, which is
-how Dask workers run tasks. A thread pool hands out blocks dynamically and is
-safe inside a Dask worker.
+Lanes: each thread advances S bodies in lockstep across the vector lanes
+(:func:`.lanes.lane_count`: 8 with AVX-512, 4 with AVX2; ``lanes`` or
+$QUASIRIGID_LANES override it), and a lane whose body finishes takes the next
+body. The bodies are handed out dearest first (:func:`cost_order`), so that the
+lanes run similar bodies side by side and the cheap ones fill the final drain.
+
+Parallelism: threads over the ``nogil`` driver, each taking the next small block
+of bodies into its lanes (mid-flight: the lanes keep their bodies between
+blocks). Why not numba ``prange``: the cost per body varies by 10× and more (a
+relaxed body, a stiff one, a step-limited one), and ``prange`` splits the range
+statically; numba's default threading layer also aborts when a parallel function
+is entered from several threads at once, which is how Dask workers run tasks. A
+thread pool hands out blocks dynamically and is safe inside a Dask worker.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import dop853
-from ._compiled import kernel
-from .equations import apply_moment_bound, initial_state, pack_parameters, rhs
-from .layout import N_OBSERVER, N_PARAMS, N_STATE, N_SUMMARY
+from .equations import initial_state, pack_parameters
+from .lanes import Lanes, lane_count
+from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_REST, P_S
 from .parameters import SimParameters
-from .run import sample_count
-from .summary import DetectorSettings, finish, init_observer, observe
+from .run import sample_times
+from .summary import DetectorSettings
 
-#: bodies per block handed to a thread
-BLOCK = 8
-
-
-@kernel
-def run_body(y0, p, rtol, atol, t_end, dt_out, n_samples, g, max_steps, out):  # pragma: no cover
-    """Integrate one body from t = 0 to t_end and write its summary row to ``out``.
-
-    Samples at min(k·dt_out, t_end), k < n_samples, as :func:`.run.sample_times`.
-    """
-    y = y0.copy()
-    f = np.empty(N_STATE)
-    apply_moment_bound(y, p)
-    rhs(y, p, f)
-    K = np.empty((dop853.N_K_ROWS, N_STATE))
-    y_new = np.empty(N_STATE)
-    arg = np.empty(N_STATE)
-    dy = np.empty(N_STATE)
-    F = np.empty((dop853.N_DENSE, N_STATE))
-    sample = np.empty(N_STATE)
-    n = np.empty(3)
-    inertia = np.empty(3)
-    o = np.empty(N_OBSERVER)
-    init_observer(o)
-    t = 0.0
-    i = 0
-    while i < n_samples and min(dt_out * i, t_end) <= t:
-        observe(o, min(dt_out * i, t_end), y, p, g, n, inertia)
-        i += 1
-    h_abs = dop853.initial_step(y, f, p, max(t_end, 1e-12), rtol, atol)
-    status = dop853.OK
-    nsteps = 0
-    nfev = 0
-    while t < t_end:
-        if nsteps >= max_steps:
-            status = dop853.MAX_STEPS
-            break
-        st, t_new, h, h_next, evals = dop853.step(y, f, t, h_abs, t_end, p, rtol, atol, K, y_new, arg, dy)
-        nfev += evals
-        if st != dop853.OK:
-            status = st
-            break
-        nsteps += 1
-        if i < n_samples and min(dt_out * i, t_end) <= t_new:
-            nfev += dop853.dense_prepare(y, y_new, h, p, K, F, arg, dy)
-            while i < n_samples and min(dt_out * i, t_end) <= t_new:
-                ts = min(dt_out * i, t_end)
-                dop853.dense_eval(F, y, (ts - t) / h, sample)
-                observe(o, ts, sample, p, g, n, inertia)
-                i += 1
-        st = dop853.accept(y, f, y_new, K, p)
-        t = t_new
-        h_abs = h_next
-        if st != dop853.OK:
-            status = st
-            break
-    finish(o, t, y, p, g, status, nsteps, nfev, out)
-
-
-@kernel
-def run_block(y0, p, rtol, atol, t_end, dt_out, n_samples, g, max_steps, out):  # pragma: no cover
-    """:func:`run_body` for every row of the arrays (one thread's share)."""
-    for k in range(y0.shape[0]):
-        run_body(y0[k], p[k].copy(), rtol[k], atol[k], t_end, dt_out, n_samples, g, max_steps, out[k])
+#: most bodies per block handed to a thread's lanes
+BLOCK = 64
+#: at least this many blocks per thread (small batches: every thread gets work)
+BLOCKS_PER_THREAD = 4
 
 
 class Bodies:
@@ -122,39 +70,82 @@ class Bodies:
                    np.array([p.atol for p in params], dtype=float))
 
 
+def cost_order(bodies: Bodies) -> np.ndarray:
+    """Body indices by expected cost, dearest first.
+
+    The steps of a run scale with its fastest rotation rate |S|/I₃ (at rest) and fall
+    with the friction γ (on issue 15's set, nfev against γ correlates at −0.89); the
+    order only speeds the lanes up, it does not change a row.
+    """
+    rest = bodies.packed[:, P_REST:P_REST + 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.linalg.norm(bodies.packed[:, P_S:P_S + 3], axis=1) / (4.0 * (rest.sum(axis=1) - rest.max(axis=1)))
+        cost = np.log(rate) - 3.0 * bodies.packed[:, P_GAMMA:P_GAMMA + 3].mean(axis=1)
+    return np.argsort(-np.nan_to_num(cost, nan=np.inf), kind="stable")
+
+
 def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
               workers: int | None = None, max_steps: int = 1_000_000,
-              progress: Callable[[int], None] | None = None) -> np.ndarray:
+              progress: Callable[[int], None] | None = None, lanes: int | None = None) -> np.ndarray:
     """Summary rows (N, N_SUMMARY) of every body run from t = 0 to t_end.
 
     ``workers`` threads (default: every core this process may use);
     ``max_steps`` caps the steps of one body (status MAX_STEPS past it);
-    ``progress(n_done)`` is called from this thread as blocks finish.
+    ``progress(n_done)`` is called from this thread as bodies finish;
+    ``lanes`` bodies per thread in lockstep (default :func:`.lanes.lane_count`).
     """
-    n_samples = sample_count(t_end, dt_out)
+    return run_lanes(bodies, t_end, dt_out, settings, workers, max_steps, progress, lanes)
+
+
+def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
+              workers: int | None = None, max_steps: int = 1_000_000,
+              progress: Callable[[int], None] | None = None, lanes: int | None = None,
+              observe: bool = True) -> np.ndarray:
+    """:func:`run_batch`; ``observe`` False evaluates the samples without observing them.
+
+    That variant is for measuring where the time goes (benchmarks/bench_sweep.py): its
+    rows hold the final state and the counts, not a summary.
+    """
+    times = sample_times(t_end, dt_out)
+    count = lane_count(lanes)
     g = (settings or DetectorSettings()).as_array()
     out = np.full((len(bodies), N_SUMMARY), np.nan)
-    blocks = [(lo, min(lo + BLOCK, len(bodies))) for lo in range(0, len(bodies), BLOCK)]
-
-    def work(block: tuple[int, int]) -> int:
-        lo, hi = block
-        run_block(bodies.y0[lo:hi], bodies.packed[lo:hi], bodies.rtol[lo:hi], bodies.atol[lo:hi],
-                  float(t_end), float(dt_out), n_samples, g, max_steps, out[lo:hi])
-        return hi - lo
-
-    n_threads = workers or default_workers()
-    done = 0
-    if n_threads == 1 or len(blocks) == 1:
-        for block in blocks:
-            done += work(block)
-            if progress is not None:
-                progress(done)
+    if len(bodies) == 0:
         return out
-    with ThreadPoolExecutor(n_threads, thread_name_prefix="bodies") as pool:
-        for count in pool.map(work, blocks):
-            done += count
-            if progress is not None:
-                progress(done)
+    n_threads = max(1, min(workers or default_workers(), -(-len(bodies) // count)))
+    block = max(1, min(BLOCK, -(-len(bodies) // (BLOCKS_PER_THREAD * n_threads))))
+    order = cost_order(bodies)
+    blocks = iter([order[lo:lo + block] for lo in range(0, len(bodies), block)])
+    lock = threading.Lock()
+    workspaces = [Lanes(count) for _ in range(n_threads)]
+    args = (bodies.y0, bodies.packed, bodies.rtol, bodies.atol)
+    reported = [0]
+
+    def report() -> None:
+        done = sum(int(w.work.stats[0]) for w in workspaces)
+        if progress is not None and done != reported[0]:
+            reported[0] = done
+            progress(done)
+
+    def work(lanes_: Lanes, after_block: Callable[[], None]) -> None:
+        while True:
+            with lock:
+                queue = next(blocks, None)
+            if queue is None:
+                break
+            lanes_.advance_batch(*args, queue, float(t_end), times, g, max_steps, out, False, observe)
+            after_block()
+        lanes_.advance_batch(*args, order[:0], float(t_end), times, g, max_steps, out, True, observe)
+
+    if n_threads == 1:
+        work(workspaces[0], report)
+    else:
+        with ThreadPoolExecutor(n_threads - 1, thread_name_prefix="lanes") as pool:
+            others = [pool.submit(work, w, lambda: None) for w in workspaces[1:]]
+            work(workspaces[0], report)   # this thread is a worker too, and reports
+            for future in others:
+                future.result()
+    report()
     return out
 
 

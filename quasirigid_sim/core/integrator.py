@@ -1,7 +1,8 @@
 """Solver state of one run, advanced in bulk or tick by tick.
 
-The compiled DOP853 step is in :mod:`.dop853`; this module keeps the state
-between calls, so it serves both ways the project needs:
+The compiled DOP853 step is in :mod:`.dop853` and the driver loop in
+:mod:`.lanes`; the run is one lane of a one-lane workspace, which keeps the
+state between calls, so it serves both ways the project needs:
 
 * bulk: one :meth:`Integrator.advance` to t_end with output times sampled by
   dense output (the steps are not cut at the samples);
@@ -18,9 +19,9 @@ import dataclasses
 
 import numpy as np
 
-from . import dop853
 from .dop853 import SolverStatus
 from .equations import apply_moment_bound, initial_state, pack_parameters, rhs
+from .lanes import Lanes
 from .layout import N_STATE, SHAPE
 from .parameters import SimParameters
 from .trajectory import Trajectory
@@ -66,14 +67,26 @@ class Integrator:
 
     def reset(self) -> None:
         """Back to t = 0 and the initial state of the current parameters."""
-        self.t = 0.0
-        self.y = initial_state(self.params)
-        self._f = np.empty(N_STATE)
+        self._lanes = Lanes(1)
+        self._work = work = self._lanes.work
+        work.y[:] = initial_state(self.params)
+        work.rtm[:] = self.params.rtol
+        work.atm[:] = self.params.atol
+        work.body[0] = 0          # the lane holds this run from now on
+        work.h_abs[0] = np.nan    # chosen on the first advance
         self._load_parameters()
-        self._h_abs = np.nan  # chosen on the first advance
-        self._work = dop853.new_workspace()
         self.stats = SolverStats()
         self.failure: BlowUpError | None = None
+
+    @property
+    def t(self) -> float:
+        """Time of the current state."""
+        return float(self._work.t[0])
+
+    @property
+    def y(self) -> np.ndarray:
+        """The current state (the solver's own array: updated in place by every advance)."""
+        return self._work.y
 
     def set_parameters(self, params: SimParameters) -> None:
         """Take d, γ and Σ of ``params`` from the next step on (the state is kept).
@@ -85,9 +98,10 @@ class Integrator:
         self._load_parameters()
 
     def _load_parameters(self) -> None:
-        self._p = pack_parameters(self.params)
-        apply_moment_bound(self.y, self._p)
-        rhs(self.y, self._p, self._f)
+        work = self._work
+        work.p[:] = pack_parameters(self.params)
+        apply_moment_bound(work.y, work.p)
+        rhs(work.y, work.p, work.K[0])   # f(y) of the new parameters: the next step's first stage
 
     def advance(self, t_end: float, sample_times: np.ndarray | None = None) -> np.ndarray:
         """Integrate to exactly ``t_end``; return the states at ``sample_times``.
@@ -97,7 +111,10 @@ class Integrator:
         :class:`BlowUpError` (carrying the samples before the failure) and
         keeps the state at the failure.
         """
-        times = np.empty(0) if sample_times is None else np.ascontiguousarray(sample_times, float)
+        if sample_times is None:
+            self.fill_samples(_NO_TIMES, _NO_SAMPLES, 0, 0, t_end)
+            return _NO_SAMPLES
+        times = np.ascontiguousarray(sample_times, float)
         samples = np.empty((times.size, N_STATE))
         done = self.fill_samples(times, samples, 0, times.size, t_end)
         return samples[:done]
@@ -112,35 +129,25 @@ class Integrator:
         """
         if self.failure is not None:
             raise BlowUpError(self.failure.reason, self.failure.t, status=self.failure.status)
-        i0 = start
-        while i0 < times.size and times[i0] <= self.t:
-            samples[i0] = self.y
-            i0 += 1
-        last_chunk = stop >= times.size
-        if not last_chunk and i0 >= stop:
-            return i0
-        if np.isnan(self._h_abs):
-            interval = max(t_final - self.t, 1e-12)
-            self._h_abs = dop853.initial_step(self.y, self._f, self._p, interval,
-                                              self.params.rtol, self.params.atol)
-        t_stop, i_stop = (t_final, times.size + 1) if last_chunk else (np.inf, stop)
-        status, t, h_abs, i_done, nsteps, nfev = dop853.advance_sampled(
-            self.y, self._f, self.t, self._h_abs, t_final, t_stop, self._p,
-            self.params.rtol, self.params.atol, times, samples, i0, i_stop,
-            self.max_steps, *self._work,
-        )
-        self.t, self._h_abs = t, h_abs
-        self.stats.nsteps += nsteps
-        self.stats.nfev += nfev
+        # the last chunk runs to t_final; an earlier one stops after the step that fills sample stop - 1
+        i_stop = times.size + 1 if stop >= times.size else stop
+        status, i_done, self.stats.nsteps, self.stats.nfev = self._lanes.advance_single(
+            float(t_final), times, samples, start, i_stop, self.max_steps)
         if status != SolverStatus.OK:
-            self.failure = BlowUpError(failure_reason(SolverStatus(status), self.y, self.max_steps), t,
-                                       samples[start:i_done], SolverStatus(status))
+            reason = SolverStatus(status)
+            self.failure = BlowUpError(failure_reason(reason, self.y, self.max_steps), self.t,
+                                       samples[start:i_done], reason)
             raise self.failure
         return i_done
 
     def current(self) -> Trajectory:
         """The state now as a one-sample trajectory (for publishing it)."""
-        return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._p)
+        return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._work.p.copy())
+
+
+#: what an advance without sample times passes and returns (empty: nothing is ever written to them)
+_NO_TIMES = np.empty(0)
+_NO_SAMPLES = np.empty((0, N_STATE))
 
 
 def failure_reason(status: SolverStatus, y: np.ndarray | None, max_steps: int | None) -> str:

@@ -7,7 +7,9 @@ and running sums of a least-squares fit of the tail relaxation rate
 (:data:`.layout.OBSERVER`). :func:`finish` turns that state and the final
 sample into one summary row (:data:`.layout.SUMMARY`). The batch (:mod:`.batch`) and :func:`.analysis.analyse`
 both use these two functions, so a sweep point and a single run are
-summarised by the same code.
+summarised by the same code. The batch keeps its bodies' observer states in
+flat lane arrays (field F of lane ``lane`` at ``o[F·S + lane]``, :mod:`.lanes`);
+one run is the case S = 1, lane 0.
 
 **Tail relaxation rate.** The osculating precession amplitude is
 a = √(ε / (1/I₂ − 1/I₁)) with ε = Σ_α (1/I_α − 1/I₁) (e_α·Ŝ)²: the sine of
@@ -32,7 +34,14 @@ import numpy as np
 
 from ._compiled import inline_kernel, kernel
 from .dop853 import MAX_STEPS
-from .equations import body_angular_momentum, current_moments, derived, principal_inertia, quaternion_norm
+from .equations import (
+    body_angular_momentum,
+    current_moments,
+    derived,
+    lane_moments,
+    lane_quaternion_norm,
+    principal_inertia,
+)
 from .layout import (
     D_K_DIL,
     D_K_ROT,
@@ -158,32 +167,45 @@ def init_observer(o):  # pragma: no cover - compiled
     return o
 
 
-@kernel
-def _alignment(y, p, n, inertia):  # pragma: no cover - compiled
-    """e_α·Ŝ into ``n`` and I_α into ``inertia`` for state ``y``."""
-    norm = quaternion_norm(y)
-    S = p[P_S:P_S + 3]
-    n[0], n[1], n[2] = body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm, S[0], S[1], S[2])
-    s_norm = np.sqrt(S[0] * S[0] + S[1] * S[1] + S[2] * S[2])
-    for a in range(3):
-        n[a] /= s_norm
-    m0, m1, m2 = current_moments(y, p)
-    inertia[0], inertia[1], inertia[2] = principal_inertia(m0, m1, m2)
+#: margin of the cheap relaxed-angle test |e₁·Ŝ| vs cos(relaxed_angle); arccos decides inside it
+COS_MARGIN = 1e-12
 
 
 @kernel
-def polhode(n, inertia):  # pragma: no cover - compiled
+def angular_momentum_norm(p, S, lane):  # pragma: no cover - compiled
+    """|S| of a lane's parameters (flat lane array p; S = 1, lane 0 for one parameter vector)."""
+    s0, s1, s2 = p[P_S * S + lane], p[(P_S + 1) * S + lane], p[(P_S + 2) * S + lane]
+    return np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+
+
+@inline_kernel
+def alignment(y, j, p, lane, S, s_norm):  # pragma: no cover - compiled
+    """(e₁·Ŝ, e₂·Ŝ, e₃·Ŝ, I₁, I₂, I₃) of the state in slot j of y, with the parameters of ``lane``.
+
+    Flat lane arrays [row·S + slot] (:mod:`.lanes`); a plain state vector is S = 1, j = lane = 0.
+    ``s_norm`` is |S| (angular_momentum_norm: computed once per body, not per sample).
+    """
+    norm = lane_quaternion_norm(y, S, j)
+    qw, qx, qy, qz = y[j] / norm, y[S + j] / norm, y[2 * S + j] / norm, y[3 * S + j] / norm
+    n0, n1, n2 = body_angular_momentum(qw, qx, qy, qz, p[P_S * S + lane], p[(P_S + 1) * S + lane], p[(P_S + 2) * S + lane])
+    m0, m1, m2 = lane_moments(y, j, p, lane, S)
+    i0, i1, i2 = principal_inertia(m0, m1, m2)
+    return n0 / s_norm, n1 / s_norm, n2 / s_norm, i0, i1, i2
+
+
+@kernel
+def polhode(n0, n1, n2, i0, i1, i2):  # pragma: no cover - compiled
     """(precession amplitude a about e₁, amplitude of e₂·Ŝ, about_major) of the osculating polhode.
 
-    The rigid-body polhode through unit angular momentum ``n`` with inertia
-    ``inertia``: circling e₁ when 2K_rot/S² < 1/I₂, else circling e₃. NaNs when
-    the axes are not in the order I₁ > I₂ > I₃ (a soft body can reorder them).
+    The rigid-body polhode through unit angular momentum n with principal inertia I:
+    circling e₁ when 2K_rot/S² < 1/I₂, else circling e₃. NaNs when the axes are not in
+    the order I₁ > I₂ > I₃ (a soft body can reorder them).
     """
-    u0, u1, u2 = 1.0 / inertia[0], 1.0 / inertia[1], 1.0 / inertia[2]
+    u0, u1, u2 = 1.0 / i0, 1.0 / i1, 1.0 / i2
     if not (u0 < u1 < u2):
         return np.nan, np.nan, False
-    lam = u0 * n[0] ** 2 + u1 * n[1] ** 2 + u2 * n[2] ** 2
-    excess = max((u1 - u0) * n[1] ** 2 + (u2 - u0) * n[2] ** 2, 0.0)
+    lam = u0 * n0 ** 2 + u1 * n1 ** 2 + u2 * n2 ** 2
+    excess = max((u1 - u0) * n1 ** 2 + (u2 - u0) * n2 ** 2, 0.0)
     about_major = lam <= u1
     if about_major:
         e2_amplitude = np.sqrt(min(excess / (u1 - u0), 1.0))
@@ -192,98 +214,129 @@ def polhode(n, inertia):  # pragma: no cover - compiled
     return np.nan, e2_amplitude, False
 
 
-# observe's three parts, inlined at numba-IR level: compiled apart, the calls cost the
-# batch 0.9 % more instructions (callgrind), inlined 0.3 %.
-
-@inline_kernel
-def _observe_flip(o, t, x, threshold):  # pragma: no cover - compiled
-    """Flips: hysteresis on x = e₂·Ŝ, timed at the last zero crossing (EventDetector.update)."""
-    if o[O_HAS_LAST] != 0.0:
-        x0 = o[O_LAST_X]
-        if (x0 > 0) != (x > 0) and x0 != x:
-            o[O_ZC] = o[O_LAST_T] + (t - o[O_LAST_T]) * x0 / (x0 - x)
-            o[O_HAS_ZC] = 1.0
-    o[O_HAS_LAST] = 1.0
-    o[O_LAST_T] = t
-    o[O_LAST_X] = x
-    pole = 1.0 if x > threshold else (-1.0 if x < -threshold else 0.0)
-    if pole != 0.0:
-        if o[O_POLE] != 0.0 and pole != o[O_POLE]:
-            when = o[O_ZC] if o[O_HAS_ZC] != 0.0 else t
-            o[O_FLIPS] += 1.0
-            if o[O_FLIPS] == 1.0:
-                o[O_FIRST_FLIP] = when
-            o[O_LAST_FLIP] = when
-        o[O_POLE] = pole
-
-
-@inline_kernel
-def _observe_relaxation(o, t, angle, g):  # pragma: no cover - compiled
-    """Relaxation: the precession angle below relaxed_angle, held for hold_time."""
-    if angle < g[G_RELAXED_ANGLE]:
-        if o[O_HAS_BELOW] == 0.0:
-            o[O_BELOW] = t
-            o[O_HAS_BELOW] = 1.0
-        if o[O_RELAXED] == 0.0 and t - o[O_BELOW] >= g[G_HOLD]:
-            o[O_RELAXED] = 1.0
-    else:
-        o[O_HAS_BELOW] = 0.0
-        o[O_RELAXED] = 0.0
-
-
-@inline_kernel
-def _observe_tail(o, t, amplitude, g):  # pragma: no cover - compiled
-    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max]."""
-    if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
-        o[O_FIT] = FIT_IDLE
-        o[O_N] = 0.0
-    elif amplitude >= g[G_FIT_MIN]:
-        if o[O_FIT] != FIT_FROZEN:
-            xl = np.log(amplitude)
-            if o[O_N] == 0.0:
-                o[O_T0] = t
-                o[O_ST] = 0.0
-                o[O_SX] = 0.0
-                o[O_STT] = 0.0
-                o[O_STX] = 0.0
-                o[O_X_FIRST] = xl
-            tau = t - o[O_T0]
-            o[O_N] += 1.0
-            o[O_ST] += tau
-            o[O_SX] += xl
-            o[O_STT] += tau * tau
-            o[O_STX] += tau * xl
-            o[O_X_LAST] = xl
-            o[O_FIT] = FIT_RUNNING
-    elif o[O_FIT] == FIT_RUNNING:
-        o[O_FIT] = FIT_FROZEN                   # at the round-off floor: keep what was fitted
+@kernel
+def relaxed_cosine(relaxed_angle):  # pragma: no cover - compiled
+    """cos(relaxed_angle) for below_relaxed_angle; NaN (arccos decides) outside [0, π], where cos is not monotonic."""
+    return np.cos(relaxed_angle) if 0.0 <= relaxed_angle <= np.pi else np.nan
 
 
 @kernel
-def observe(o, t, y, p, g, n, inertia):  # pragma: no cover - compiled
-    """Feed the sample (t, y) to the observer state ``o`` (settings ``g``).
+def below_relaxed_angle(c, cos_relaxed, relaxed_angle):  # pragma: no cover - compiled
+    """arccos(c) < relaxed_angle for c = min(|e₁·Ŝ|, 1), mostly without the arccos.
 
-    ``n`` and ``inertia`` are scratch triples (allocated once per run, not per sample).
+    arccos is decreasing with slope ≤ −1, so outside a margin of COS_MARGIN around
+    cos(relaxed_angle) (``cos_relaxed``, from relaxed_cosine) the comparison with it
+    decides the same (libm rounds to ~1e-16); inside the margin, and for NaN, arccos
+    decides, as it always did.
     """
-    _alignment(y, p, n, inertia)
-    _observe_flip(o, t, n[1], g[G_FLIP])
-    _observe_relaxation(o, t, np.arccos(min(abs(n[0]), 1.0)), g)
-    amplitude, _, _ = polhode(n, inertia)
-    _observe_tail(o, t, amplitude, g)
+    if c > cos_relaxed + COS_MARGIN:
+        return True
+    if c < cos_relaxed - COS_MARGIN:
+        return False
+    return np.arccos(c) < relaxed_angle
+
+
+# The observer's state lives in flat lane arrays too: field F of a lane is o[F·S + lane]
+# (S = 1, lane 0 for one run). observe, alignment and observe's three parts are inlined at
+# numba-IR level: as calls, numba increfs and decrefs their array arguments (atomic
+# operations) on every sample, which took the lane batch's observer from 0.30 to 0.71 ms
+# per body (issue 15's set); the scalar batch's calls cost 0.9 % more instructions.
+
+@inline_kernel
+def _observe_flip(o, S, lane, t, x, threshold):  # pragma: no cover - compiled
+    """Flips: hysteresis on x = e₂·Ŝ, timed at the last zero crossing (EventDetector.update)."""
+    if o[O_HAS_LAST * S + lane] != 0.0:
+        x0 = o[O_LAST_X * S + lane]
+        if (x0 > 0) != (x > 0) and x0 != x:
+            t0 = o[O_LAST_T * S + lane]
+            o[O_ZC * S + lane] = t0 + (t - t0) * x0 / (x0 - x)
+            o[O_HAS_ZC * S + lane] = 1.0
+    o[O_HAS_LAST * S + lane] = 1.0
+    o[O_LAST_T * S + lane] = t
+    o[O_LAST_X * S + lane] = x
+    pole = 1.0 if x > threshold else (-1.0 if x < -threshold else 0.0)
+    if pole != 0.0:
+        old = o[O_POLE * S + lane]
+        if old != 0.0 and pole != old:
+            when = o[O_ZC * S + lane] if o[O_HAS_ZC * S + lane] != 0.0 else t
+            flips = o[O_FLIPS * S + lane] + 1.0
+            o[O_FLIPS * S + lane] = flips
+            if flips == 1.0:
+                o[O_FIRST_FLIP * S + lane] = when
+            o[O_LAST_FLIP * S + lane] = when
+        o[O_POLE * S + lane] = pole
+
+
+@inline_kernel
+def _observe_relaxation(o, S, lane, t, below, hold):  # pragma: no cover - compiled
+    """Relaxation: the precession angle below relaxed_angle (``below``), held for ``hold``."""
+    if below:
+        if o[O_HAS_BELOW * S + lane] == 0.0:
+            o[O_BELOW * S + lane] = t
+            o[O_HAS_BELOW * S + lane] = 1.0
+        if o[O_RELAXED * S + lane] == 0.0 and t - o[O_BELOW * S + lane] >= hold:
+            o[O_RELAXED * S + lane] = 1.0
+    else:
+        o[O_HAS_BELOW * S + lane] = 0.0
+        o[O_RELAXED * S + lane] = 0.0
+
+
+@inline_kernel
+def _observe_tail(o, S, lane, t, amplitude, g):  # pragma: no cover - compiled
+    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max]."""
+    fit = o[O_FIT * S + lane]
+    if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
+        o[O_FIT * S + lane] = FIT_IDLE
+        o[O_N * S + lane] = 0.0
+    elif amplitude >= g[G_FIT_MIN]:
+        if fit != FIT_FROZEN:
+            xl = np.log(amplitude)
+            if o[O_N * S + lane] == 0.0:
+                o[O_T0 * S + lane] = t
+                o[O_ST * S + lane] = 0.0
+                o[O_SX * S + lane] = 0.0
+                o[O_STT * S + lane] = 0.0
+                o[O_STX * S + lane] = 0.0
+                o[O_X_FIRST * S + lane] = xl
+            tau = t - o[O_T0 * S + lane]
+            o[O_N * S + lane] += 1.0
+            o[O_ST * S + lane] += tau
+            o[O_SX * S + lane] += xl
+            o[O_STT * S + lane] += tau * tau
+            o[O_STX * S + lane] += tau * xl
+            o[O_X_LAST * S + lane] = xl
+            o[O_FIT * S + lane] = FIT_RUNNING
+    elif fit == FIT_RUNNING:
+        o[O_FIT * S + lane] = FIT_FROZEN           # at the round-off floor: keep what was fitted
+
+
+@inline_kernel
+def observe(o, S, lane, t, y, j, p, s_norm, g, cos_relaxed):  # pragma: no cover - compiled
+    """Feed the sample (t, slot j of y) to the observer state of ``lane`` in ``o`` (settings ``g``).
+
+    ``s_norm`` = |S| of the body, ``cos_relaxed`` = relaxed_cosine(relaxed_angle): computed once per
+    run, not per sample. One run: S = 1, j = lane = 0.
+    """
+    n0, n1, n2, i0, i1, i2 = alignment(y, j, p, lane, S, s_norm)
+    _observe_flip(o, S, lane, t, n1, g[G_FLIP])
+    _observe_relaxation(o, S, lane, t, below_relaxed_angle(min(abs(n0), 1.0), cos_relaxed, g[G_RELAXED_ANGLE]),
+                        g[G_HOLD])
+    amplitude, _, _ = polhode(n0, n1, n2, i0, i1, i2)
+    _observe_tail(o, S, lane, t, amplitude, g)
 
 
 @kernel
 def observe_all(o, ts, ys, p, g):  # pragma: no cover - compiled
     """Feed every sample of a stored run."""
-    n = np.empty(3)
-    inertia = np.empty(3)
+    s_norm = angular_momentum_norm(p, 1, 0)
+    cos_relaxed = relaxed_cosine(g[G_RELAXED_ANGLE])
     for i in range(ts.size):
-        observe(o, ts[i], ys[i], p, g, n, inertia)
+        observe(o, 1, 0, ts[i], ys[i], 0, p, s_norm, g, cos_relaxed)
 
 
 @kernel
-def _verdict(o, t, n, g, status, e2_amplitude, about_major):  # pragma: no cover - compiled
-    """The Verdict (as int) of a run that ended at t with unit angular momentum ``n`` (README, "Verdicts")."""
+def _verdict(o, t, n0, n1, g, status, e2_amplitude, about_major):  # pragma: no cover - compiled
+    """The Verdict (as int) of a run that ended at t with e₁·Ŝ = n0, e₂·Ŝ = n1 (README, "Verdicts")."""
     if status == MAX_STEPS:
         return _V_UNFINISHED
     if status != 0:
@@ -298,9 +351,9 @@ def _verdict(o, t, n, g, status, e2_amplitude, about_major):  # pragma: no cover
     recent = flips > 0 and t - o[O_LAST_FLIP] <= max(g[G_HOLD], 2.0 * interval, t / 3.0)
     if flips > 0 and (recent or e2_amplitude > g[G_FLIP]):
         return _V_FLIPPING
-    if flips == 0 and (e2_amplitude > g[G_FLIP] or abs(n[1]) > g[G_FLIP]):
+    if flips == 0 and (e2_amplitude > g[G_FLIP] or abs(n1) > g[G_FLIP]):
         return _V_INTERMEDIATE
-    if about_major or (np.isnan(e2_amplitude) and abs(n[0]) > np.sqrt(0.5)):
+    if about_major or (np.isnan(e2_amplitude) and abs(n0) > np.sqrt(0.5)):
         return _V_PRECESSING
     return _V_MINOR
 
@@ -321,23 +374,20 @@ def _tail_rate(o, amplitude, g):  # pragma: no cover - compiled
 @kernel
 def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - compiled
     """The summary row of a run that ended at (t, y) with solver ``status``."""
-    n = np.empty(3)
-    inertia = np.empty(3)
-    _alignment(y, p, n, inertia)
-    amplitude, e2_amplitude, about_major = polhode(n, inertia)
-    out[S_VERDICT] = _verdict(o, t, n, g, status, e2_amplitude, about_major)
+    n0, n1, n2, i0, i1, i2 = alignment(y, 0, p, 0, 1, angular_momentum_norm(p, 1, 0))
+    amplitude, e2_amplitude, about_major = polhode(n0, n1, n2, i0, i1, i2)
+    out[S_VERDICT] = _verdict(o, t, n0, n1, g, status, e2_amplitude, about_major)
     out[S_STATUS] = status
     out[S_FLIPS] = o[O_FLIPS]
     out[S_FIRST_FLIP] = o[O_FIRST_FLIP]
     out[S_LAST_FLIP] = o[O_LAST_FLIP]
     out[S_RELAXATION_TIME] = o[O_BELOW] if o[O_RELAXED] != 0.0 else np.nan
-    out[S_PRECESSION_ANGLE] = np.arccos(min(abs(n[0]), 1.0))
+    out[S_PRECESSION_ANGLE] = np.arccos(min(abs(n0), 1.0))
     out[S_PRECESSION_AMPLITUDE] = amplitude
     out[S_TAIL_RATE], out[S_TAIL_FIT] = _tail_rate(o, amplitude, g)
     d = derived(np.ascontiguousarray(y).reshape(1, y.size), p)[0]
     out[S_MOMENTS_0], out[S_MOMENTS_0 + 1], out[S_MOMENTS_0 + 2] = current_moments(y, p)
-    for a in range(3):
-        out[S_INERTIA_0 + a] = inertia[a]
+    out[S_INERTIA_0], out[S_INERTIA_0 + 1], out[S_INERTIA_0 + 2] = i0, i1, i2
     out[S_K_ROT] = d[D_K_ROT]
     out[S_K_DIL] = d[D_K_DIL]
     out[S_V_EL] = d[D_V_EL]
