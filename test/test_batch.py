@@ -45,7 +45,8 @@ def test_batch_summaries_equal_simulate_and_analyse_on_random_points():
     for p, row in zip(params, rows, strict=True):
         result = simulate(p, 40.0, 0.05)
         summary = result.summary()
-        np.testing.assert_allclose(row, summary.row, rtol=1e-12, atol=1e-15, equal_nan=True)
+        # bit for bit: the same step and observer code, on the lanes and in one run (t_end is a sample)
+        assert np.array_equal(row, summary.row, equal_nan=True), (p, row - summary.row)
         # the Python EventDetector (an independent implementation) counts the same flips
         assert row[L.S_FLIPS] == len(summary.flip_times)
         if summary.flip_times:

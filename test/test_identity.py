@@ -73,3 +73,23 @@ def test_node_ticks_with_parameter_changes_are_the_golden_ones_bit_for_bit(golde
         assert got[1:3] == list(golden["node_numbers"][k]), f"body {k}: steps or evaluations differ"
         assert got[3] == golden["node_digest"][k, 1], f"body {k}: the sampled advance differs"
     assert node_failure() == list(golden["node_failure"])
+
+
+def _shuffled_run(bodies: Bodies, t_end: float, max_steps: int, seed: int, **kw) -> np.ndarray:
+    """run_batch on the bodies in a random order, rows put back in the original order."""
+    perm = np.random.default_rng(seed).permutation(len(bodies))
+    rows = run_batch(Bodies(bodies.y0[perm], bodies.packed[perm], bodies.rtol[perm], bodies.atol[perm]),
+                     t_end, DT_OUT, max_steps=max_steps, **kw)
+    back = np.empty_like(rows)
+    back[perm] = rows
+    return back
+
+
+@pytest.mark.parametrize("lanes, workers", [(8, 2), (4, 1), (1, 1)])
+def test_rows_do_not_depend_on_lanes_threads_or_order(golden, lanes, workers):
+    # small groups run in blocks of one or two bodies: lanes refill mid-flight, bodies of different
+    # groups' costs side by side; the shuffle changes which bodies share an attempt
+    for seed, (name, bodies, t_end, max_steps, ref) in enumerate(_groups(golden)):
+        rows = _shuffled_run(bodies, t_end, max_steps, seed, lanes=lanes, workers=workers)
+        bad = _differing(rows, ref)
+        assert bad.size == 0, f"{name}, {lanes} lanes, {workers} workers: {bad.size} rows differ, e.g. {bad[:5]}"

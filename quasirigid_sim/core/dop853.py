@@ -246,14 +246,18 @@ def accept(tag, L, y, y_new, K, accepted, qn):  # pragma: no cover - compiled
     S = len(tag)
     for lane in range(L):
         qn[lane] = lane_quaternion_norm(y_new, S, lane)
-    for k in range(N_STATE):
+    for k in range(4):
         for lane in range(L):
             m = k * S + lane
-            yk = y_new[m] / qn[lane] if k < 4 else y_new[m]
-            fk = K[N_STAGES, m] / qn[lane] if k < 4 else K[N_STAGES, m]
             take = accepted[lane] != 0
-            y[m] = yk if take else y[m]
-            K[0, m] = fk if take else K[0, m]
+            y[m] = y_new[m] / qn[lane] if take else y[m]
+            K[0, m] = K[N_STAGES, m] / qn[lane] if take else K[0, m]
+    for k in range(4, N_STATE):
+        for lane in range(L):
+            m = k * S + lane
+            take = accepted[lane] != 0
+            y[m] = y_new[m] if take else y[m]
+            K[0, m] = K[N_STAGES, m] if take else K[0, m]
 
 
 @kernel

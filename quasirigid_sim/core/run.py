@@ -56,7 +56,11 @@ def check_stored_run(t_end: float, dt_out: float) -> int:
 
 
 def sample_times(t_end: float, dt_out: float) -> np.ndarray:
-    """Multiples of dt_out from 0 to t_end inclusive (t_end included if a multiple)."""
+    """Multiples of dt_out from 0 to t_end inclusive (t_end included if a multiple).
+
+    The one home of the sample schedule: single runs, the batch and sweeps all sample at
+    these times (the driver of :mod:`.lanes` reads this array).
+    """
     # k·dt_out can round past t_end (3 × 0.1 > 0.3): clip, or it is never reached
     return np.minimum(dt_out * np.arange(sample_count(t_end, dt_out)), t_end)
 

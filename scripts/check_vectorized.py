@@ -1,0 +1,113 @@
+"""Is the lane kernels' hot loop vectorized? A census of packed-double instructions in numba's assembly.
+
+    .venv/bin/python scripts/check_vectorized.py [LANES]      (default: this CPU's lane count)
+
+numba's ``kernel.inspect_asm(signature)`` gives the machine code of a compiled
+specialisation, but code loaded from numba's disk cache cannot be inspected: the
+script re-runs itself with an empty, temporary NUMBA_CACHE_DIR and compiles the
+DOP853 lane kernels (core/dop853.py, rhs_lanes) for LANES lanes. Per kernel it
+counts the packed (…pd) arithmetic per register width (xmm: 2 doubles, ymm: 4,
+zmm: 8) against the scalar (…sd) forms, and fails (exit 1) unless every hot
+kernel has packed multiplies and adds on ymm or zmm (and the rhs packed divisions
+and square roots), or if any FMA (vfmadd…) was contracted: bit identity with the
+scalar algorithm needs a·b + c rounded twice. The …sd that remain are the scalar
+remainder loops and the per-lane parts.
+
+LLVM's tuning for AVX-512 CPUs (e.g. "rocketlake") prefers 256-bit vectors; to see
+zmm, set NUMBA_CPU_FEATURES to the host's features plus ",-prefer-256-bit".
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from collections import Counter
+
+ARITH = ("vmulpd", "vaddpd", "vsubpd", "vdivpd", "vsqrtpd", "vmulsd", "vaddsd", "vsubsd", "vdivsd", "vsqrtsd")
+#: kernel: packed operations it must have on ymm or zmm
+HOT = {
+    "rhs_lanes": ("vmulpd", "vaddpd", "vdivpd", "vsqrtpd"),
+    "stages": ("vmulpd", "vaddpd", "vdivpd"),
+    "error_norms": ("vmulpd", "vaddpd", "vdivpd"),
+    "dense_prepare": ("vmulpd", "vaddpd"),
+    "dense_eval": ("vmulpd", "vaddpd"),
+    "dense_eval_points": ("vmulpd", "vaddpd"),
+    "accept": ("vdivpd",),
+}
+
+
+def census(asm: str) -> Counter:
+    """Arithmetic instructions by mnemonic and register width, and FMAs."""
+    counts: Counter = Counter()
+    for line in asm.splitlines():
+        parts = line.split(None, 1)
+        if not parts:
+            continue
+        op, rest = parts[0], parts[1] if len(parts) > 1 else ""
+        if op in ARITH:
+            width = "zmm" if "zmm" in rest else "ymm" if "ymm" in rest else "xmm"
+            counts[f"{op} {width}"] += 1
+        if op.startswith(("vfmadd", "vfmsub", "vfnmadd", "vfnmsub")):
+            counts["fma"] += 1
+    return counts
+
+
+def compile_kernels(lanes: int) -> dict:
+    """Call every hot kernel once on a workspace of ``lanes`` lanes; {name: kernel}."""
+    import numpy as np
+
+    from quasirigid_sim import SimParameters
+    from quasirigid_sim.core import dop853
+    from quasirigid_sim.core.equations import initial_state, pack_parameters, rhs_lanes
+    from quasirigid_sim.core.lanes import N_OBSERVED, Lanes
+
+    w = Lanes(lanes).work
+    S, L = lanes, lanes
+    params = SimParameters()
+    for lane in range(S):
+        w.y[lane::S] = initial_state(params)
+        w.p[lane::S] = pack_parameters(params)
+    w.hm[:] = 0.01
+    w.rtm[:] = params.rtol
+    w.atm[:] = params.atol
+    w.accepted[:] = 1
+    rhs_lanes(w.tag, L, w.y, w.p, w.K[0])
+    dop853.stages(w.tag, L, w.y, w.hm, w.p, w.K, w.arg, w.y_new)
+    dop853.error_norms(w.tag, L, w.y, w.y_new, w.K, w.rtm, w.atm, w.e5, w.e3, w.h_abs, w.err)
+    dop853.dense_prepare(w.tag, L, w.y, w.y_new, w.hm, w.p, w.K, w.F, w.arg, N_OBSERVED)
+    dop853.dense_eval(w.tag, L, w.F, w.y, w.xm, w.sample, N_OBSERVED)
+    dop853.dense_eval_points(w.tag, w.F, w.y, 0, np.linspace(0.0, 1.0, S), S, w.sample, N_OBSERVED)
+    dop853.accept(w.tag, L, w.y, w.y_new, w.K, w.accepted, w.aux[:S])
+    return {name: (rhs_lanes if name == "rhs_lanes" else getattr(dop853, name)) for name in HOT}
+
+
+def main() -> int:
+    """Compile, count, print; 0 if vectorized without FMA."""
+    from quasirigid_sim.core.lanes import lane_count
+
+    lanes = int(sys.argv[1]) if len(sys.argv) > 1 else lane_count()
+    kernels = compile_kernels(lanes)
+    features = os.environ.get("NUMBA_CPU_FEATURES")
+    print(f"lanes S = {lanes}; NUMBA_CPU_FEATURES {'= ' + features if features else 'not set (host)'}")
+    ok = True
+    for name, needed in HOT.items():
+        fn = kernels[name]
+        counts = sum((census(fn.inspect_asm(sig)) for sig in fn.signatures), Counter())
+        packed = {k: v for k, v in sorted(counts.items()) if "pd " in k}
+        scalar = sum(v for k, v in counts.items() if "sd " in k)
+        missing = [op for op in needed if counts[f"{op} ymm"] + counts[f"{op} zmm"] == 0]
+        ok &= not missing and counts["fma"] == 0
+        print(f"  {name:18s} packed {packed}; scalar …sd {scalar}; fma {counts['fma']}"
+              + (f"   MISSING packed {missing}" if missing else ""))
+    print("VECTORIZED, no FMA" if ok else "NOT VECTORIZED (or FMA contracted)")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    if "QUASIRIGID_ASM_CHILD" in os.environ:
+        sys.exit(main())
+    with tempfile.TemporaryDirectory(prefix="quasirigid_asm_") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, QUASIRIGID_ASM_CHILD="1")
+        sys.exit(subprocess.run([sys.executable, __file__, *sys.argv[1:]], env=env).returncode)
