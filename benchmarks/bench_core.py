@@ -3,7 +3,9 @@
 Case (e) of the source, t = 0..300, rtol 1e-10 (atol 1e-12) for both. Prints
 both times, their ratio, the largest deviation of e1 e2 e3 and M over
 t = 0..30, the first call (compilation) apart from steady runs, and the
-throughput of many small advances (the ROS node's pattern).
+throughput of many small advances (the ROS node's pattern), and the node's tick and a
+single run side by side with the scalar core before the SIMD lanes (f7f864d, a child
+process from a git snapshot: benchmarks/baseline.py).
 
     .venv/bin/python benchmarks/bench_core.py
 """
@@ -22,6 +24,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 from plain_reference import principal_axes, solve_reference  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import Baseline  # noqa: E402
 
 from quasirigid_sim import Integrator, SimParameters, simulate  # noqa: E402
 
@@ -89,6 +94,42 @@ def main() -> None:
         elapsed = time.perf_counter() - t0
         print(f"\nincremental advances of {tick:g} ({label}): {n} advances in {elapsed:.3f} s, "
               f"{elapsed / n * 1e6:.1f} µs per advance, {100.0 / elapsed:.0f} time units per second")
+    side_by_side()
+
+
+def _ticks(n: int, tick: float) -> float:
+    integ = Integrator(SimParameters())
+    cpu = time.process_time()
+    for k in range(1, n + 1):
+        integ.advance(k * tick)
+    return time.process_time() - cpu
+
+
+def side_by_side(reps: int = 5, n: int = 5000, tick: float = 0.02) -> None:
+    """The node's tick and a 300-unit simulate, today vs the scalar core before the lanes (CPU time, paired)."""
+    with Baseline() as old:
+        old.call("ticks", n=100, tick=tick)
+        old.call("single", t_end=1.0, dt_out=DT_OUT)
+        _ticks(100, tick)
+        simulate(SimParameters(), 1.0, DT_OUT)
+        ticks, runs = [], []
+        for _ in range(reps):
+            before = old.call("ticks", n=n, tick=tick)["cpu"]
+            ticks.append((before, _ticks(n, tick)))
+            before = old.call("single", t_end=T_END, dt_out=DT_OUT)["cpu"]
+            cpu = time.process_time()
+            simulate(SimParameters(), T_END, DT_OUT)
+            runs.append((before, time.process_time() - cpu))
+    t = np.array(ticks) / n * 1e6
+    r = np.array(runs)
+    print(f"\nside by side with {old.commit} (the scalar core before the SIMD lanes), CPU time, {reps} paired "
+          f"repetitions, median [min, max]:")
+    print(f"  node tick (advance by {tick:g}, case (e)): {np.median(t[:, 1]):.2f} µs now vs "
+          f"{np.median(t[:, 0]):.2f} µs before; now / before {np.median(t[:, 1] / t[:, 0]):.2f} "
+          f"[{(t[:, 1] / t[:, 0]).min():.2f}, {(t[:, 1] / t[:, 0]).max():.2f}]")
+    print(f"  simulate(case (e), 0..{T_END:g}, dt_out {DT_OUT:g}): {np.median(r[:, 1]) * 1e3:.2f} ms now vs "
+          f"{np.median(r[:, 0]) * 1e3:.2f} ms before; now / before {np.median(r[:, 1] / r[:, 0]):.2f} "
+          f"[{(r[:, 1] / r[:, 0]).min():.2f}, {(r[:, 1] / r[:, 0]).max():.2f}]")
 
 
 if __name__ == "__main__":
