@@ -29,6 +29,14 @@ call costs the unboxing of two arrays, not of thirty (the node calls once per ti
 
 Sample times come from one array, ``times`` (:func:`.run.sample_times`, the one home
 of the schedule min(k·dt_out, t_end); the node's explicit times likewise).
+
+Another stepper plugs in at steps 3–4 and keeps the rest of the loop (refill, the
+sample rounds, the observer, accept, status, threads): a fixed-step kernel (issue
+14's thermal SDE) would advance every attempting lane by its own h into y_new
+(vector over the lanes, with per-body noise streams so that a row does not depend
+on its neighbours), accept every attempt with h_next = h, and give the samples
+inside a step from its own interpolant; a mode type selects it, as BATCH and
+SINGLE select what a sample is for.
 """
 
 from __future__ import annotations
@@ -39,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core import config as numba_config
 
-from ._compiled import inline_kernel, kernel
+from ._compiled import kernel
 from .dop853 import (
     MAX_STEPS,
     N_DENSE,
@@ -134,60 +142,33 @@ class LaneWork(NamedTuple):
     stats: np.ndarray     # (N_STATS,) int counters
 
 
-@inline_kernel
-def _rows(buf, at, rows, S):  # pragma: no cover - compiled
-    """The view buf[at·S : (at + rows)·S] (``rows`` rows of S numbers) and the next row."""
-    return buf[at * S:(at + rows) * S], at + rows
-
-
 @kernel
 def lane_views(tag, floats, ints):  # pragma: no cover - compiled
     """The LaneWork of S = len(tag) lanes over the buffers (sizes FLOAT_ROWS·S + ONE_BODY, INT_ROWS·S + N_STATS).
 
-    Rows in LaneWork's order; no allocation (the node builds these views once per tick).
+    In LaneWork's order; no allocation (the node builds these views once per tick).
     """
     S = len(tag)
     M = N_STATE * S
-    y, a = _rows(floats, 0, N_STATE, S)
-    y_new, a = _rows(floats, a, N_STATE, S)
-    arg, a = _rows(floats, a, N_STATE, S)
-    sample, a = _rows(floats, a, N_STATE, S)
-    hm, a = _rows(floats, a, N_STATE, S)
-    xm, a = _rows(floats, a, N_STATE, S)
-    rtm, a = _rows(floats, a, N_STATE, S)
-    atm, a = _rows(floats, a, N_STATE, S)
-    e5, a = _rows(floats, a, N_STATE, S)
-    e3, a = _rows(floats, a, N_STATE, S)
-    K, a = _rows(floats, a, N_K_ROWS * N_STATE, S)
-    F, a = _rows(floats, a, N_DENSE * N_STATE, S)
-    p, a = _rows(floats, a, N_PARAMS, S)
-    o, a = _rows(floats, a, N_OBSERVER, S)
-    aux, a = _rows(floats, a, AUX_ROWS, S)
-    t, a = _rows(floats, a, 1, S)
-    t_new, a = _rows(floats, a, 1, S)
-    h, a = _rows(floats, a, 1, S)
-    h_abs, a = _rows(floats, a, 1, S)
-    h_next, a = _rows(floats, a, 1, S)
-    err, a = _rows(floats, a, 1, S)
-    ts, a = _rows(floats, a, 1, S)
-    s_norm, a = _rows(floats, a, 1, S)
-    one = floats[a * S:a * S + ONE_BODY]
-    status, b = _rows(ints, 0, 1, S)
-    body, b = _rows(ints, b, 1, S)
-    nsteps, b = _rows(ints, b, 1, S)
-    nfev, b = _rows(ints, b, 1, S)
-    i_sample, b = _rows(ints, b, 1, S)
-    steps_base, b = _rows(ints, b, 1, S)
-    rejected, b = _rows(ints, b, 1, S)
-    attempted, b = _rows(ints, b, 1, S)
-    accepted, b = _rows(ints, b, 1, S)
-    due, b = _rows(ints, b, 1, S)
-    fresh, b = _rows(ints, b, 1, S)
-    stats = ints[b * S:b * S + N_STATS]
-    return LaneWork(tag, y, y_new, arg, sample, hm, xm, rtm, atm, e5, e3, K.reshape((N_K_ROWS, M)),
-                    F.reshape((N_DENSE, M)), p, o, aux, t, t_new, h, h_abs, h_next, err, ts, s_norm,
-                    one[:N_STATE], one[N_STATE:N_STATE + N_PARAMS], one[N_STATE + N_PARAMS:], status, body, nsteps,
-                    nfev, i_sample, steps_base, rejected, attempted, accepted, due, fresh, stats)
+    v = floats[:10 * M].reshape((10, M))
+    a = 10 * M
+    K = floats[a:a + N_K_ROWS * M].reshape((N_K_ROWS, M))
+    a += N_K_ROWS * M
+    F = floats[a:a + N_DENSE * M].reshape((N_DENSE, M))
+    a += N_DENSE * M
+    p = floats[a:a + N_PARAMS * S]
+    o = floats[a + N_PARAMS * S:a + (N_PARAMS + N_OBSERVER) * S]
+    a += (N_PARAMS + N_OBSERVER) * S
+    aux = floats[a:a + AUX_ROWS * S]
+    a += AUX_ROWS * S
+    f = floats[a:a + 8 * S].reshape((8, S))
+    one = floats[a + 8 * S:a + 8 * S + ONE_BODY]
+    c = ints[:INT_ROWS * S].reshape((INT_ROWS, S))
+    return LaneWork(tag, v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8], v[9], K, F, p, o, aux,
+                    f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7],
+                    one[:N_STATE], one[N_STATE:N_STATE + N_PARAMS], one[N_STATE + N_PARAMS:],
+                    c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10],
+                    ints[INT_ROWS * S:INT_ROWS * S + N_STATS])
 
 
 # ---------------------------------------------------------------------------------------------
