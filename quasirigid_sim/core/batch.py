@@ -33,7 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .equations import initial_state, pack_parameters
-from .lanes import Lanes, lane_count
+from .lanes import STAT_FINISHED, Lanes, lane_count
 from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_REST, P_S
 from .parameters import SimParameters
 from .run import sample_times
@@ -122,7 +122,7 @@ def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     reported = [0]
 
     def report() -> None:
-        done = sum(int(w.work.stats[0]) for w in workspaces)
+        done = sum(int(w.work.stats[STAT_FINISHED]) for w in workspaces)
         if progress is not None and done != reported[0]:
             reported[0] = done
             progress(done)
