@@ -29,7 +29,8 @@ def test_run_writes_the_csv_columns_and_samples(tmp_path):
         header = fh.readline().strip().split(",")
     assert tuple(header) == CSV_COLUMNS
     data = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert data.shape == (201, 19)
+    assert data.shape == (201, len(CSV_COLUMNS))
+    assert (data[:, CSV_COLUMNS.index("T")] == 0).all()   # the deterministic model is T = 0
     assert np.allclose(data[:, 0], 0.1 * np.arange(201), atol=1e-12)
     assert data[-1, 0] == pytest.approx(20.0)
     params, _, _ = load_config(preset_path("case_e"))

@@ -50,7 +50,7 @@ def test_per_axis_form_overrides_isotropic():
     ({"rest_moments": [1, 1]}, "rest_moments", "3 finite"),
     ({"box_sides": [1, 0, 1]}, "box_sides", "> 0"),
     ({"box_sides": [1, 1, 1], "mass": 0}, "mass", "> 0"),
-    ({"angular_momentum": [0, 0, 0]}, "angular_momentum", "not all zero"),
+    ({"angular_momentum": [0, 0, 0]}, "angular_momentum", "or S = 0 at temperature > 0"),
     ({"initial_rotvec": [0, 0, float("inf")]}, "initial_rotvec", "finite"),
     ({"model": "rigid"}, "model", "dissipative | euler"),
     ({"rtol": 1.0}, "rtol", "[1e-14, 1e-3]"),

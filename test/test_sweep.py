@@ -19,6 +19,7 @@ import yaml
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.cli import main
+from quasirigid_sim.core.summary import Verdict
 from quasirigid_sim.sweep import SpecError, parse_spec, run_sweep
 
 BIN = Path(sys.executable).parent
@@ -65,7 +66,7 @@ def test_grid_dataset_follows_the_contract_and_matches_single_runs(tmp_path):
             assert ds[name].attrs["units"] and ds[name].attrs["long_name"], name
     assert ds["M_final"].dims == ("d", "gamma", "axis")
     meanings = ds["verdict"].attrs["flag_meanings"].split()
-    assert meanings[:2] == ["flipping", "relaxed"] and list(ds["verdict"].attrs["flag_values"]) == [0, 1, 2, 3, 4, 5, 6]
+    assert meanings[:2] == ["flipping", "relaxed"] and list(ds["verdict"].attrs["flag_values"]) == [int(v) for v in Verdict]
     assert ds.attrs["quasirigid_sim_version"] and "case_e" in ds.attrs["spec"]
     assert (ds["completed"] == 1).all() and (ds["status"] == 0).all()
     # one point against a single run with the same parameters
@@ -175,6 +176,7 @@ def hook(event, args):
             os.kill(os.getpid(), signal.SIGKILL)
 sys.addaudithook(hook)
 from quasirigid_sim.cli import main
+from quasirigid_sim.core.summary import Verdict
 sys.exit(main(sys.argv[3:]))
 """
 SMALL = {"base": {"preset": "case_e", "t_end": 40.0}, "axes": {"d": [0.0, 0.1, 0.2, 0.3], "gamma": [0.0, 0.5]},

@@ -21,9 +21,11 @@ import enum
 import numpy as np
 
 from . import summary as kernels
+from . import thermal
 from .dop853 import SolverStatus
 from .equations import pack_parameters, principal_inertia
-from .layout import N_SUMMARY, SUMMARY
+from .layout import N_SUMMARY, P_WELL, SUMMARY
+from .relaxed_state import centrifugal_moments
 from .summary import DetectorSettings, TailFit, Verdict
 from .trajectory import Trajectory
 
@@ -77,10 +79,16 @@ class EventDetector:
         self.below_since: float | None = None
         self.relaxed = False
 
-    def update(self, t: float, e2_dot_s: float, precession_angle: float) -> list[Event]:
-        """Feed one sample; return the events it completes."""
+    def update(self, t: float, e2_dot_s: float, precession_angle: float, flip_threshold: float | None = None,
+               relaxed_angle: float | None = None) -> list[Event]:
+        """Feed one sample; return the events it completes.
+
+        ``flip_threshold`` / ``relaxed_angle`` override the settings for this sample (at T > 0
+        they follow the thermal spread: :func:`.thermal.detector_settings`).
+        """
         events: list[Event] = []
-        thr = self.settings.flip_threshold
+        thr = self.settings.flip_threshold if flip_threshold is None else flip_threshold
+        relaxed = self.settings.relaxed_angle if relaxed_angle is None else relaxed_angle
         if self._last is not None:
             t0, x0 = self._last
             if (x0 > 0) != (e2_dot_s > 0) and x0 != e2_dot_s:
@@ -92,7 +100,7 @@ class EventDetector:
                 when = self._zero_crossing if self._zero_crossing is not None else t
                 events.append(Event(EventKind.FLIP, when, direction=pole))
             self._pole = pole
-        if precession_angle < self.settings.relaxed_angle:
+        if precession_angle < relaxed:
             if self.below_since is None:
                 self.below_since = t
             if not self.relaxed and t - self.below_since >= self.settings.hold_time:
@@ -195,14 +203,24 @@ def detect_events(traj: Trajectory, settings: DetectorSettings | None = None) ->
     events: list[Event] = []
     e2 = traj.axis_alignment[:, 1]
     angle = traj.precession_angle
+    if traj.params.thermal_noise:   # the thresholds of each sample's T
+        limits = thermal.sample_thresholds(detector.settings.as_array(), np.ascontiguousarray(traj.temperature),
+                                           pack_parameters(traj.params)[P_WELL])
+        for t, x, a, flip, relaxed in zip(traj.t.tolist(), e2.tolist(), angle.tolist(), limits[:, 0].tolist(),
+                                          limits[:, 1].tolist(), strict=False):
+            events.extend(detector.update(t, x, a, flip, relaxed))
+        return events, detector
     for t, x, a in zip(traj.t.tolist(), e2.tolist(), angle.tolist(), strict=False):
         events.extend(detector.update(t, x, a))
     return events, detector
 
 
 def summary_row(traj: Trajectory, settings: DetectorSettings | None = None,
-                status: SolverStatus = SolverStatus.OK, nsteps: int = 0, nfev: int = 0) -> np.ndarray:
+                status: SolverStatus = SolverStatus.OK, nsteps: int = 0, nfev: int = 0,
+                fallbacks: int = 0) -> np.ndarray:
     """The summary row of a stored run (the numbers a sweep gives for it)."""
+    if traj.params.thermal_noise:
+        return thermal.summary_row(traj, settings, int(status), nsteps, nfev, fallbacks)
     g = (settings or DetectorSettings()).as_array()
     p = pack_parameters(traj.params)
     ys = np.ascontiguousarray(traj.y, dtype=float)
@@ -215,7 +233,7 @@ def summary_row(traj: Trajectory, settings: DetectorSettings | None = None,
 
 def analyse(traj: Trajectory, settings: DetectorSettings | None = None,
             blow_up: str | None = None, status: SolverStatus | None = None,
-            nsteps: int = 0, nfev: int = 0) -> RunSummary:
+            nsteps: int = 0, nfev: int = 0, fallbacks: int = 0) -> RunSummary:
     """Verdict, flip times, relaxation time and tail rate of a sampled run.
 
     ``blow_up`` is the reason a run stopped early; ``status`` the solver's
@@ -228,7 +246,7 @@ def analyse(traj: Trajectory, settings: DetectorSettings | None = None,
     if blow_up:
         kind = EventKind.STEP_LIMIT if status == SolverStatus.MAX_STEPS else EventKind.BLOW_UP
         events.append(Event(kind, float(traj.t[-1]), reason=blow_up))
-    row = summary_row(traj, settings, status, nsteps, nfev)
+    row = summary_row(traj, settings, status, nsteps, nfev, fallbacks)
     return RunSummary(row, flips, events, blow_up)
 
 
@@ -238,16 +256,11 @@ def centrifugal_equilibrium(params, tol: float = 1e-14) -> tuple[np.ndarray, flo
     Solves M₁ = M₁^rest, M_α = M_α^rest + 2 Σ_α Ω² (α = 2, 3) with
     Ω = |S| / I₁(M) by fixed-point iteration; returns (M, Ω).
     """
-    rest = params.rest_moments
-    s = float(np.linalg.norm(params.angular_momentum))
-    moments = rest.copy()
-    for _ in range(10_000):
-        omega = s / principal_inertia(*moments)[0]
-        new = rest + 2.0 * params.sigma * omega**2 * np.array([0.0, 1.0, 1.0])
-        if np.max(np.abs(new - moments)) < tol:
-            return new, s / principal_inertia(*new)[0]
-        moments = new
-    raise RuntimeError("centrifugal fixed point did not converge")
+    relaxed = centrifugal_moments(params.rest_moments, params.sigma,
+                                  float(np.linalg.norm(params.angular_momentum)), tol=tol)
+    if relaxed is None:
+        raise RuntimeError("centrifugal fixed point did not converge")
+    return relaxed
 
 
 def linear_tail_rate(params) -> float:

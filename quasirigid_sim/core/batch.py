@@ -23,10 +23,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import dop853
+from . import dop853, thermal
 from ._compiled import kernel
 from .equations import apply_moment_bound, initial_state, pack_parameters, rhs
-from .layout import N_OBSERVER, N_PARAMS, N_STATE, N_SUMMARY
+from .layout import N_OBSERVER, N_PARAMS, N_STATE, N_SUMMARY, P_NOISE
 from .parameters import SimParameters
 from .run import sample_count
 from .summary import DetectorSettings, finish, init_observer, observe
@@ -98,28 +98,42 @@ def run_block(y0, p, rtol, atol, t_end, dt_out, n_samples, g, max_steps, out):  
 
 
 class Bodies:
-    """Initial states and packed parameters of N bodies, ready for :func:`run_batch`."""
+    """Initial states and packed parameters of N bodies, ready for :func:`run_batch`.
 
-    def __init__(self, y0: np.ndarray, packed: np.ndarray, rtol: np.ndarray, atol: np.ndarray) -> None:
+    ``keys`` (N, 4) name each body's random stream at T > 0 (:func:`.thermal.stream_keys`:
+    seed, stream, replica); default seed 0, stream = the body's index, replica 0. A sweep
+    passes the global point index as the stream, so that a path does not depend on how
+    the points are chunked.
+    """
+
+    def __init__(self, y0: np.ndarray, packed: np.ndarray, rtol: np.ndarray, atol: np.ndarray,
+                 keys: np.ndarray | None = None) -> None:
         self.y0 = np.ascontiguousarray(y0, dtype=float)
         self.packed = np.ascontiguousarray(packed, dtype=float)
         self.rtol = np.ascontiguousarray(rtol, dtype=float)
         self.atol = np.ascontiguousarray(atol, dtype=float)
         n = self.y0.shape[0]
+        if keys is None:
+            keys = np.zeros((n, 4), dtype=np.uint64)
+            keys[:, 2] = np.arange(n)
+        self.keys = np.ascontiguousarray(keys, dtype=np.uint64)
         if self.y0.shape != (n, N_STATE) or self.packed.shape != (n, N_PARAMS) or self.rtol.shape != (n,) \
-                or self.atol.shape != (n,):
+                or self.atol.shape != (n,) or self.keys.shape != (n, 4):
             raise ValueError("Bodies: inconsistent shapes")
 
     def __len__(self) -> int:
         return self.y0.shape[0]
 
     @classmethod
-    def from_parameters(cls, params: Sequence[SimParameters]) -> Bodies:
-        """Bodies from validated parameter sets (one per body)."""
+    def from_parameters(cls, params: Sequence[SimParameters], streams: Sequence[int] | None = None,
+                        replicas: Sequence[int] | None = None) -> Bodies:
+        """Bodies from validated parameter sets (one per body); ``streams`` / ``replicas`` name their
+        random streams at T > 0 (default: the index in ``params``, replica 0)."""
         return cls(np.array([initial_state(p) for p in params]).reshape(-1, N_STATE),
                    np.array([pack_parameters(p) for p in params]).reshape(-1, N_PARAMS),
                    np.array([p.rtol for p in params], dtype=float),
-                   np.array([p.atol for p in params], dtype=float))
+                   np.array([p.atol for p in params], dtype=float),
+                   thermal.stream_keys(params, streams, replicas))
 
 
 def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
@@ -136,10 +150,21 @@ def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     out = np.full((len(bodies), N_SUMMARY), np.nan)
     blocks = [(lo, min(lo + BLOCK, len(bodies))) for lo in range(0, len(bodies), BLOCK)]
 
+    noisy = bodies.packed[:, P_NOISE] != 0.0   # T > 0: the stochastic path (.thermal)
+
     def work(block: tuple[int, int]) -> int:
         lo, hi = block
-        run_block(bodies.y0[lo:hi], bodies.packed[lo:hi], bodies.rtol[lo:hi], bodies.atol[lo:hi],
-                  float(t_end), float(dt_out), n_samples, g, max_steps, out[lo:hi])
+        if not noisy[lo:hi].any():
+            run_block(bodies.y0[lo:hi], bodies.packed[lo:hi], bodies.rtol[lo:hi], bodies.atol[lo:hi],
+                      float(t_end), float(dt_out), n_samples, g, max_steps, out[lo:hi])
+            return hi - lo
+        quiet, loud = lo + np.flatnonzero(~noisy[lo:hi]), lo + np.flatnonzero(noisy[lo:hi])
+        rows = np.full((hi - lo, N_SUMMARY), np.nan)
+        run_block(bodies.y0[quiet], bodies.packed[quiet], bodies.rtol[quiet], bodies.atol[quiet],
+                  float(t_end), float(dt_out), n_samples, g, max_steps, rows[:quiet.size])
+        thermal.run_block(bodies.y0[loud], bodies.packed[loud], bodies.keys[loud], bodies.rtol[loud],
+                          bodies.atol[loud], float(t_end), float(dt_out), n_samples, g, max_steps, rows[quiet.size:])
+        out[quiet], out[loud] = rows[:quiet.size], rows[quiet.size:]
         return hi - lo
 
     n_threads = workers or default_workers()

@@ -41,11 +41,16 @@ from .layout import (
     N_STATE,
     P_D,
     P_GAMMA,
+    P_HEAT_CAPACITY,
     P_MOMENT_LIMIT,
+    P_NOISE,
     P_REST,
     P_RIGID,
     P_S,
+    P_SDE_DT,
     P_SIGMA,
+    P_TEMPERATURE,
+    P_WELL,
     QUAT,
     SHAPE,
     SHAPE_0,
@@ -70,6 +75,12 @@ def pack_parameters(params: SimParameters) -> np.ndarray:
     p[P_S:P_S + 3] = params.angular_momentum
     p[P_RIGID] = 1.0 if params.rigid else 0.0
     p[P_MOMENT_LIMIT:P_MOMENT_LIMIT + 3] = np.inf
+    # the thermal model (docs/physics.md, "Thermal fluctuations"); C = inf is the bath (isothermal)
+    p[P_TEMPERATURE] = params.temperature
+    p[P_HEAT_CAPACITY] = params.heat_capacity if params.adiabatic else np.inf
+    p[P_NOISE] = 1.0 if params.thermal_noise else 0.0
+    p[P_SDE_DT] = params.sde_step if params.thermal_noise else np.nan
+    p[P_WELL] = params.drift_scales[1] if params.thermal_noise else np.nan
     return p
 
 

@@ -6,7 +6,12 @@ between calls, so it serves both ways the project needs:
 * bulk: one :meth:`Integrator.advance` to t_end with output times sampled by
   dense output (the steps are not cut at the samples);
 * incremental: many short advances (the ROS node's ticks), each ending exactly
-  on its target, with d/γ/Σ changed in between without a restart.
+  on its target, with d/γ/Σ (and T) changed in between without a restart.
+
+At T > 0 (``params.thermal_noise``) the same calls take the stochastic path
+(:class:`.thermal.ThermalPath`): fixed steps of at most ``sde_dt`` that land
+exactly on each sample time and on t_end; the random stream restarts at
+:meth:`Integrator.reset` from the parameters' seed.
 
 The solver contract follows ``scipy.integrate``'s OdeSolver: ``t``, ``y``, a
 step size carried between calls, ``nfev``/``nsteps`` counters and a status.
@@ -21,8 +26,9 @@ import numpy as np
 from . import dop853
 from .dop853 import SolverStatus
 from .equations import apply_moment_bound, initial_state, pack_parameters, rhs
-from .layout import N_STATE, SHAPE
+from .layout import N_STATE, P_NOISE, SHAPE
 from .parameters import SimParameters
+from .thermal import ThermalPath
 from .trajectory import Trajectory
 
 
@@ -48,6 +54,8 @@ class SolverStats:
 
     nsteps: int = 0
     nfev: int = 0
+    #: stochastic steps whose drift the energy check sent to DOP853 (T > 0)
+    fallbacks: int = 0
 
 
 class Integrator:
@@ -60,8 +68,10 @@ class Integrator:
     #: upper bound on steps in one advance, a guard against a stalled solver
     max_steps: int = 1_000_000
 
-    def __init__(self, params: SimParameters) -> None:
+    def __init__(self, params: SimParameters, stream: tuple[int, int] = (0, 0)) -> None:
         self.params = params
+        #: (stream, replica) of the random numbers at T > 0 (.rng: with the seed, they name the path)
+        self.stream = stream
         self.reset()
 
     def reset(self) -> None:
@@ -69,6 +79,7 @@ class Integrator:
         self.t = 0.0
         self.y = initial_state(self.params)
         self._f = np.empty(N_STATE)
+        self.thermal = ThermalPath(self.params, self.stream)
         self._load_parameters()
         self._h_abs = np.nan  # chosen on the first advance
         self._work = dop853.new_workspace()
@@ -76,18 +87,27 @@ class Integrator:
         self.failure: BlowUpError | None = None
 
     def set_parameters(self, params: SimParameters) -> None:
-        """Take d, γ and Σ of ``params`` from the next step on (the state is kept).
+        """Take d, γ, Σ and the temperature of ``params`` from the next step on (the state is kept).
 
-        Everything else (model, body, S, initial state, tolerances) stays as it
-        is until a new Integrator is made: those define the run, not its course.
+        A new temperature of an adiabatic body sets its thermal energy ℰ = C·T at once.
+        Everything else (model, body, S, initial state, tolerances, thermal mode, C, seed,
+        sde_dt) stays as it is until :meth:`reset` or a new Integrator: those define the
+        run, not its course.
         """
-        self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma)
+        self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma,
+                                          temperature=params.temperature)
         self._load_parameters()
 
     def _load_parameters(self) -> None:
         self._p = pack_parameters(self.params)
         apply_moment_bound(self.y, self._p)
         rhs(self.y, self._p, self._f)
+        self.thermal.load(self.params, self.y, self._p)
+
+    @property
+    def temperature(self) -> float:
+        """T now: the bath's, or the adiabatic body's ℰ/C (it heats while it aligns)."""
+        return self.thermal.temperature(self._p)
 
     def advance(self, t_end: float, sample_times: np.ndarray | None = None) -> np.ndarray:
         """Integrate to exactly ``t_end``; return the states at ``sample_times``.
@@ -112,6 +132,13 @@ class Integrator:
         """
         if self.failure is not None:
             raise BlowUpError(self.failure.reason, self.failure.t, status=self.failure.status)
+        if self._p[P_NOISE] != 0.0:
+            status, done = self.thermal.fill_samples(self, times, samples, start, stop, t_final)
+            if status != SolverStatus.OK:
+                self.failure = BlowUpError(failure_reason(SolverStatus(status), self.y, self.max_steps), self.t,
+                                           samples[start:done, :N_STATE], SolverStatus(status))
+                raise self.failure
+            return done
         i0 = start
         while i0 < times.size and times[i0] <= self.t:
             samples[i0] = self.y
@@ -140,7 +167,8 @@ class Integrator:
 
     def current(self) -> Trajectory:
         """The state now as a one-sample trajectory (for publishing it)."""
-        return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._p)
+        return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._p,
+                          sampled_temperature=np.array([self.temperature]))
 
 
 def failure_reason(status: SolverStatus, y: np.ndarray | None, max_steps: int | None) -> str:

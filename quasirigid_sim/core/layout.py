@@ -9,7 +9,15 @@ State vector (``N_STATE`` numbers; see docs/physics.md, "State and coordinates")
 * ``E_FRICTION``  energy dissipated by dilational friction so far
 
 Parameter vector (``N_PARAMS``): d, γ, Σ, M^rest, S (3 each), the rigid flag
-and the per-axis moment bound of the blow-up check.
+and the per-axis moment bound of the blow-up check; then the thermal model
+(docs/physics.md, "Thermal fluctuations"): the temperature T (the bath's, or
+T(0) of an adiabatic body), the heat capacity C (inf: isothermal), the bound
+on the stochastic step, the thermal-noise flag (1: the run takes the SDE
+path) and the curvature |S|² (1/I₂ − 1/I₁) of the e₁ well at the relaxed shape.
+
+The stochastic kernels (:mod:`.sde`) work on an extended state of
+``N_THERMAL_STATE`` numbers: the state above plus ``THERMAL_ENERGY``, the
+thermal energy ℰ = C T of an adiabatic body (unused when isothermal).
 
 Integer offsets (``*_0``) are what compiled code indexes with (numba folds
 module-level ints into constants); the slices are for numpy callers.
@@ -35,7 +43,12 @@ SHAPE_RATE = slice(SHAPE_RATE_0, SHAPE_RATE_0 + 3)
 
 # --- parameters --------------------------------------------------------------
 P_D, P_GAMMA, P_SIGMA, P_REST, P_S, P_RIGID, P_MOMENT_LIMIT = 0, 3, 6, 9, 12, 15, 16
-N_PARAMS = 19
+P_TEMPERATURE, P_HEAT_CAPACITY, P_SDE_DT, P_NOISE, P_WELL = 19, 20, 21, 22, 23
+N_PARAMS = 24
+
+# --- extended state of the stochastic kernels ----------------------------------
+THERMAL_ENERGY = N_STATE
+N_THERMAL_STATE = N_STATE + 1
 
 # --- derived quantities of a sample (columns of equations.derived) -----------
 D_QUAT_0 = 0           # unit quaternion (4)
@@ -136,6 +149,10 @@ SUMMARY = Record(
           constant="S_E_FRICTION"),
     Field("steps", "accepted integrator steps", dtype="int64", constant="S_STEPS"),
     Field("evaluations", "right-hand-side evaluations", dtype="int64", constant="S_NFEV"),
+    Field("temperature_final", "temperature at t_end (the bath's, or the adiabatic body's)", "energy",
+          constant="S_TEMPERATURE"),
+    Field("drift_fallbacks", "stochastic steps whose drift was redone by DOP853 (energy check)", dtype="int64",
+          constant="S_FALLBACKS"),
     Field("t_final", "time the run ended (t_end unless it stopped early)", "time", stored=False,
           constant="S_T_FINAL"),
 )

@@ -10,6 +10,13 @@ Symbols follow the source (de la Torre & Español):
   tensor) of the undeformed body
 * ``angular_momentum``  S, constant in the lab frame
 * ``initial_rotvec``  Λ(0), rotation vector of the body→lab rotation
+* ``temperature``  T ≥ 0 (k_B = 1: an energy); 0 is the deterministic model
+* ``thermal``  ``isothermal`` (a bath at T) or ``adiabatic`` (an isolated body
+  whose thermal energy ℰ = C T starts at C·temperature)
+* ``heat_capacity``  C > 0 of an adiabatic body
+* ``seed``  key of the random streams (an integer in [0, 2⁶⁴))
+* ``sde_dt``  largest step of the stochastic integrator (None: chosen from
+  the drift's fastest mode)
 
 Every check raises :class:`ParameterError`, which names the parameter, the
 value and the allowed range.
@@ -24,7 +31,13 @@ from typing import Any
 
 import numpy as np
 
+from .relaxed_state import STEP_PER_RATE_DEFAULT, STEP_PER_RATE_LIMIT, drift_scales
+
 MODELS = ("dissipative", "euler")
+#: a bath at fixed T, or an isolated body that heats while it aligns (docs/physics.md, "Thermal fluctuations")
+THERMAL_MODES = ("isothermal", "adiabatic")
+#: seeds key Philox4x32-10 with 64 bits
+SEED_LIMIT = 2**64
 #: the presets' explicit tilt from the intermediate axis, Λ(0) = (π/2, 0, PRESET_TILT): the source's
 #: exact state is an unstable equilibrium whose first flip depends on round-off (docs/physics.md, hazard 3)
 PRESET_TILT = 0.01
@@ -156,6 +169,11 @@ class SimParameters:
     initial_dilational_momentum: np.ndarray | None = None
     rtol: float = 1e-10
     atol: float = 1e-12
+    temperature: float = 0.0
+    thermal: str = "isothermal"
+    heat_capacity: float | None = None
+    seed: int = 0
+    sde_dt: float | None = None
 
     def __post_init__(self) -> None:
         validate(self)
@@ -165,6 +183,7 @@ class SimParameters:
         "model", "d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes",
         "rest_moments", "box_sides", "mass", "angular_momentum", "initial_rotvec",
         "initial_moments", "initial_dilational_momentum", "rtol", "atol",
+        "temperature", "thermal", "heat_capacity", "seed", "sde_dt",
     )
 
     @classmethod
@@ -181,8 +200,12 @@ class SimParameters:
         if unknown:
             raise ParameterError(unknown[0], values[unknown[0]], "one of: " + ", ".join(cls.KEYS))
         kwargs: dict[str, Any] = {}
-        for key in ("model", "mass", "rtol", "atol", "angular_momentum", "initial_rotvec"):
+        for key in ("model", "mass", "rtol", "atol", "angular_momentum", "initial_rotvec", "temperature",
+                    "thermal", "seed"):
             if key in values:
+                kwargs[key] = values[key]
+        for key in ("heat_capacity", "sde_dt"):   # None: not given
+            if values.get(key) is not None:
                 kwargs[key] = values[key]
         for key in ("d", "gamma", "sigma"):
             per_axis = values.get(key + "_axes")
@@ -213,6 +236,38 @@ class SimParameters:
         return self.model == "euler"
 
     @property
+    def adiabatic(self) -> bool:
+        """True for the isolated body (thermal energy in the state), False for a bath."""
+        return self.thermal == "adiabatic"
+
+    @property
+    def thermal_noise(self) -> bool:
+        """True when the run is stochastic (the SDE path): a dissipative body with d or γ > 0 at T > 0,
+        or adiabatic (an isolated body heats up from its own losses even from T = 0). Noise needs
+        dissipation: the rigid model and d = γ = 0 stay deterministic whatever T is."""
+        dissipates = not self.rigid and bool(np.any(self.d > 0) or np.any(self.gamma > 0))
+        return dissipates and (self.temperature > 0 or self.adiabatic)
+
+    @property
+    def drift_factor(self) -> float:
+        """κ multiplying d and γ in the drift: 1 + 1/(2C) adiabatic (Stratonovich form), else 1."""
+        return 1.0 + 0.5 / self.heat_capacity if self.adiabatic else 1.0
+
+    @property
+    def drift_scales(self) -> tuple[float, float]:
+        """(|λ|_max, |S|² a) of the drift about the relaxed state (:func:`.relaxed_state.drift_scales`)."""
+        kappa = self.drift_factor
+        return drift_scales(self.rest_moments, self.sigma, kappa * self.d, kappa * self.gamma,
+                            float(np.linalg.norm(self.angular_momentum)))
+
+    @property
+    def sde_step(self) -> float:
+        """The stochastic step bound: ``sde_dt``, or STEP_PER_RATE_DEFAULT / |λ|_max if not given."""
+        if self.sde_dt is not None:
+            return self.sde_dt
+        return STEP_PER_RATE_DEFAULT / self.drift_scales[0]
+
+    @property
     def start_moments(self) -> np.ndarray:
         """M(0): the rest moments unless given (always the rest moments if rigid)."""
         if self.rigid or self.initial_moments is None:
@@ -239,7 +294,13 @@ class SimParameters:
             "initial_rotvec": self.initial_rotvec.tolist(),
             "rtol": self.rtol,
             "atol": self.atol,
+            "temperature": self.temperature,
+            "thermal": self.thermal,
+            "seed": self.seed,
         }
+        for key in ("heat_capacity", "sde_dt"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
         if self.initial_moments is not None:
             out["initial_moments"] = self.initial_moments.tolist()
         if self.initial_dilational_momentum is not None:
@@ -276,13 +337,16 @@ def validate(p: SimParameters) -> None:
     if mass <= 0:
         raise ParameterError("mass", p.mass, "a finite number > 0")
     setter(p, "mass", mass)
-    s = vector3("angular_momentum", p.angular_momentum, nonzero=True)
-    # S² and the energies (∝ |S|²) must stay representable, or Ŝ and K_rot are 0/0
+    _validate_thermal(p)
+    s = vector3("angular_momentum", p.angular_momentum)
+    # S² and the energies (∝ |S|²) must stay representable, or Ŝ and K_rot are 0/0. S = 0 has a
+    # meaning only with thermal noise: at T = 0 (or without dissipation) the body never turns and
+    # every Ŝ-based summary is undefined (docs/physics.md, "Thermal fluctuations")
     s_norm = math.sqrt(sum(float(v) ** 2 for v in s))
-    if not S_NORM_RANGE[0] <= s_norm <= S_NORM_RANGE[1]:
+    if not (S_NORM_RANGE[0] <= s_norm <= S_NORM_RANGE[1] or (s_norm == 0 and p.thermal_noise)):
         raise ParameterError("angular_momentum", p.angular_momentum,
                              f"3 finite numbers with {number_text(S_NORM_RANGE[0])} ≤ |S| ≤ "
-                             f"{number_text(S_NORM_RANGE[1])}")
+                             f"{number_text(S_NORM_RANGE[1])}, or S = 0 at temperature > 0 with d or gamma > 0")
     setter(p, "angular_momentum", s)
     setter(p, "initial_rotvec", vector3("initial_rotvec", p.initial_rotvec))
     if p.initial_moments is not None:
@@ -299,3 +363,48 @@ def validate(p: SimParameters) -> None:
         if not low <= value <= high:
             raise ParameterError(name, getattr(p, name), allowed)
         setter(p, name, value)
+    if p.thermal_noise:
+        _check_sde_step(p)
+
+
+def seed_value(name: str, value: Any) -> int:
+    """``value`` as a seed: an integer (not a bool, not 3.0) in [0, 2⁶⁴), else ParameterError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= int(value) < SEED_LIMIT:
+        raise ParameterError(name, value, "an integer in [0, 2^64)")
+    return int(value)
+
+
+def _validate_thermal(p: SimParameters) -> None:
+    setter = object.__setattr__
+    allowed = "a finite number ≥ 0 (an energy: k_B = 1)"
+    temperature = finite_number("temperature", p.temperature, allowed)
+    if temperature < 0:
+        raise ParameterError("temperature", p.temperature, allowed)
+    setter(p, "temperature", temperature)
+    if p.thermal not in THERMAL_MODES:
+        raise ParameterError("thermal", p.thermal, "one of " + " | ".join(THERMAL_MODES))
+    allowed = "a finite number > 0 (C = dℰ/dT of the body, k_B = 1)"
+    if p.heat_capacity is not None:
+        capacity = finite_number("heat_capacity", p.heat_capacity, allowed)
+        if not capacity > 0 or not math.isfinite(capacity * temperature):
+            raise ParameterError("heat_capacity", p.heat_capacity, allowed + " with C·temperature finite")
+        setter(p, "heat_capacity", capacity)
+    elif p.thermal == "adiabatic":
+        raise ParameterError("heat_capacity", None, allowed + ", required with thermal = adiabatic")
+    setter(p, "seed", seed_value("seed", p.seed))
+    if p.sde_dt is not None:
+        allowed = "a finite number > 0 (the largest stochastic step), or not given (chosen from the drift)"
+        step = finite_number("sde_dt", p.sde_dt, allowed)
+        if not step > 0:
+            raise ParameterError("sde_dt", p.sde_dt, allowed)
+        setter(p, "sde_dt", step)
+
+
+def _check_sde_step(p: SimParameters) -> None:
+    """Refuse a step the model's fastest mode does not allow (a priori; each step is also checked
+    by its energy balance while it runs: docs/physics.md, "Thermal fluctuations", The integrator)."""
+    fastest = p.drift_scales[0]
+    if not p.sde_step * fastest <= STEP_PER_RATE_LIMIT:
+        raise ParameterError("sde_dt", p.sde_dt, f"a finite number in (0, {STEP_PER_RATE_LIMIT / fastest:.3g}]: the "
+                             f"drift's fastest mode has |λ| = {fastest:.4g} and a step needs "
+                             f"h·|λ| ≤ {STEP_PER_RATE_LIMIT:g}")

@@ -9,7 +9,7 @@ import numpy as np
 
 from .analysis import DetectorSettings, RunSummary, analyse
 from .integrator import BlowUpError, Integrator, SolverStats
-from .layout import N_STATE
+from .layout import N_STATE, N_THERMAL_STATE
 from .parameters import ParameterError, SimParameters
 from .trajectory import Trajectory
 
@@ -33,7 +33,8 @@ class RunResult:
         """Verdict, flips and relaxation of this run."""
         failure = self.blow_up
         return analyse(self.trajectory, settings, failure.reason if failure else None,
-                       failure.status if failure else None, self.stats.nsteps, self.stats.nfev)
+                       failure.status if failure else None, self.stats.nsteps, self.stats.nfev,
+                       self.stats.fallbacks)
 
 
 def sample_count(t_end: float, dt_out: float) -> int:
@@ -62,17 +63,21 @@ def sample_times(t_end: float, dt_out: float) -> np.ndarray:
 
 
 def simulate(params: SimParameters, t_end: float, dt_out: float,
-             progress: Callable[[float], None] | None = None) -> RunResult:
+             progress: Callable[[float], None] | None = None, stream: tuple[int, int] = (0, 0)) -> RunResult:
     """Integrate from t = 0 to t_end; sample every dt_out by dense output.
 
     The steps do not depend on ``progress`` or on chunking: the run is the
     same as one solver call to t_end. A blow-up ends the run early and is
     returned in :attr:`RunResult.blow_up` with the samples reached so far.
+    At T > 0 the stochastic path lands on every sample (steps ≤ sde_dt);
+    ``stream`` = (stream, replica) picks its random numbers (a batch's body
+    ``k`` is stream k: the same path).
     """
     check_stored_run(t_end, dt_out)
     times = sample_times(t_end, dt_out)
-    samples = np.empty((times.size, N_STATE))
-    integ = Integrator(params)
+    noise = params.thermal_noise
+    samples = np.empty((times.size, N_THERMAL_STATE if noise else N_STATE))   # T in the last column
+    integ = Integrator(params, stream)
     failure: BlowUpError | None = None
     done = 0
     try:
@@ -88,5 +93,8 @@ def simulate(params: SimParameters, t_end: float, dt_out: float,
         failure = err
         done += err.samples.shape[0]
     t, y = times[:done], samples[:done]
+    if noise:
+        return RunResult(Trajectory(t, y[:, :N_STATE], params, sampled_temperature=y[:, N_STATE].copy()),
+                         failure, integ.stats)
     return RunResult(Trajectory(t, y, params), failure, integ.stats)
 

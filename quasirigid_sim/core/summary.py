@@ -62,8 +62,10 @@ from .layout import (
     O_X_LAST,
     O_ZC,
     P_S,
+    P_TEMPERATURE,
     S_E_DIFFUSION,
     S_E_FRICTION,
+    S_FALLBACKS,
     S_FIRST_FLIP,
     S_FLIPS,
     S_INERTIA_0,
@@ -80,6 +82,7 @@ from .layout import (
     S_T_FINAL,
     S_TAIL_FIT,
     S_TAIL_RATE,
+    S_TEMPERATURE,
     S_V_EL,
     S_VERDICT,
 )
@@ -95,6 +98,8 @@ class Verdict(enum.IntEnum):
     MINOR_AXIS = 4     # precessing about the minor axis (stable for a rigid body)
     BLEW_UP = 5        # the solution left the physical domain (status 1–3)
     UNFINISHED = 6     # the step limit stopped the run before t_end (status 4)
+    NO_SPIN = 7        # S = 0 (T > 0): flips, precession and relaxation are undefined
+    THERMAL = 8        # the thermal spread reaches the separatrix (A_T ≥ 1): e₁ reverses thermally
 
     @property
     def label(self) -> str:
@@ -127,19 +132,23 @@ class DetectorSettings:
     fit_min: float = 1e-6
     fit_min_samples: int = 10
     fit_min_efolds: float = 1.0
+    #: at T > 0, excursions with probability below this do not count (docs/physics.md, "Relaxed" and
+    #: flips at T > 0): the thresholds become max(·, A_T) with the thermal spread A_T of this level
+    thermal_level: float = 1e-4
 
     def as_array(self) -> np.ndarray:
         """The layout the kernels read (``G_*``: the fields in order)."""
         return np.array([float(getattr(self, f.name)) for f in dataclasses.fields(self)])
 
 
-G_FLIP, G_RELAXED_ANGLE, G_HOLD, G_FIT_MAX, G_FIT_MIN, G_FIT_SAMPLES, G_FIT_EFOLDS = (
+G_FLIP, G_RELAXED_ANGLE, G_HOLD, G_FIT_MAX, G_FIT_MIN, G_FIT_SAMPLES, G_FIT_EFOLDS, G_LEVEL = (
     [f.name for f in dataclasses.fields(DetectorSettings)].index(name) for name in (
-        "flip_threshold", "relaxed_angle", "hold_time", "fit_max", "fit_min", "fit_min_samples", "fit_min_efolds"))
+        "flip_threshold", "relaxed_angle", "hold_time", "fit_max", "fit_min", "fit_min_samples", "fit_min_efolds",
+        "thermal_level"))
 FIT_IDLE, FIT_RUNNING, FIT_FROZEN = 0.0, 1.0, 2.0
 
-_V_FLIPPING, _V_RELAXED, _V_PRECESSING, _V_INTERMEDIATE, _V_MINOR, _V_BLEW_UP, _V_UNFINISHED = (
-    int(v) for v in Verdict)
+(_V_FLIPPING, _V_RELAXED, _V_PRECESSING, _V_INTERMEDIATE, _V_MINOR, _V_BLEW_UP, _V_UNFINISHED, V_NO_SPIN,
+ V_THERMAL) = (int(v) for v in Verdict)
 _F_OK, _F_NOT_REACHED, _F_TOO_SHORT, _F_NOT_RELAXING = (int(v) for v in TailFit)
 
 
@@ -346,3 +355,5 @@ def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - comp
     out[S_STEPS] = nsteps
     out[S_NFEV] = nfev
     out[S_T_FINAL] = t
+    out[S_TEMPERATURE] = p[P_TEMPERATURE]   # the stochastic path (thermal.py) writes its own T and fallbacks
+    out[S_FALLBACKS] = 0.0

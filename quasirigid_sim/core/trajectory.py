@@ -31,11 +31,13 @@ from .layout import (
 )
 from .parameters import SimParameters
 
-#: CSV columns of ``quasirigid-sim run --csv``, in order.
+#: CSV columns of ``quasirigid-sim run --csv``, in order (an adiabatic run adds ``E_thermal``, ℰ = C T).
 CSV_COLUMNS = (
     "t", "qw", "qx", "qy", "qz", "M1", "M2", "M3", "Pi1", "Pi2", "Pi3",
-    "I1", "I2", "I3", "K_rot", "K_dil", "V_el", "E_mech", "E_dissipated",
+    "I1", "I2", "I3", "K_rot", "K_dil", "V_el", "E_mech", "E_dissipated", "T",
 )
+#: the extra column of an adiabatic run
+ADIABATIC_CSV_COLUMNS = (*CSV_COLUMNS, "E_thermal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +53,8 @@ class Trajectory:
     params: SimParameters
     #: params packed for the compiled kernels, if the caller has them (Integrator.current)
     packed: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    #: T at each sample (n,) where it varies (a stochastic run); None: params.temperature throughout
+    sampled_temperature: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def __len__(self) -> int:
         return self.t.size
@@ -117,6 +121,20 @@ class Trajectory:
         return self._derived[:, D_OMEGA_LAB]
 
     @property
+    def temperature(self) -> np.ndarray:
+        """T at each sample: the bath's, or the adiabatic body's ℰ/C (docs/physics.md, "Thermal fluctuations")."""
+        if self.sampled_temperature is not None:
+            return self.sampled_temperature
+        return np.full(self.t.size, self.params.temperature)
+
+    @property
+    def thermal_energy(self) -> np.ndarray:
+        """ℰ = C T of an adiabatic body (NaN in a bath, whose thermal energy is not part of the body)."""
+        if not self.params.adiabatic:
+            return np.full(self.t.size, np.nan)
+        return self.params.heat_capacity * self.temperature
+
+    @property
     def rotational_energy(self) -> np.ndarray:
         """K_rot = ½ Sᵀ I⁻¹ S."""
         return self._derived[:, D_K_ROT]
@@ -168,22 +186,31 @@ class Trajectory:
         """Angle between the major axis e₁ (±) and S, in radians."""
         return np.arccos(np.clip(np.abs(self.axis_alignment[:, 0]), 0.0, 1.0))
 
+    @property
+    def csv_columns(self) -> tuple[str, ...]:
+        """The CSV header: :data:`CSV_COLUMNS`, and ``E_thermal`` for an adiabatic run."""
+        return ADIABATIC_CSV_COLUMNS if self.params.adiabatic else CSV_COLUMNS
+
     def csv_table(self) -> np.ndarray:
-        """The columns of :data:`CSV_COLUMNS` as one (n, 19) array."""
-        return np.column_stack([
+        """The columns of :attr:`csv_columns` as one (n, 20 or 21) array."""
+        columns = [
             self.t, self.quaternion, self.moments, self.dilational_momentum, self.inertia,
             self.rotational_energy, self.dilational_energy, self.elastic_energy,
-            self.mechanical_energy, self.dissipated_energy,
-        ])
+            self.mechanical_energy, self.dissipated_energy, self.temperature,
+        ]
+        if self.params.adiabatic:
+            columns.append(self.thermal_energy)
+        return np.column_stack(columns)
 
     def write_csv(self, path: str, overwrite: bool = False) -> None:
         """Write :meth:`csv_table` with a header line (an existing file only if ``overwrite``)."""
         from .outputs import open_output
 
         with open_output("csv", path, overwrite) as fh:
-            np.savetxt(fh, self.csv_table(), delimiter=",", header=",".join(CSV_COLUMNS),
+            np.savetxt(fh, self.csv_table(), delimiter=",", header=",".join(self.csv_columns),
                        comments="", fmt="%.17g")
 
     def last(self) -> Trajectory:
         """The final sample as a one-sample trajectory."""
-        return Trajectory(self.t[-1:], self.y[-1:], self.params)
+        temperature = None if self.sampled_temperature is None else self.sampled_temperature[-1:]
+        return Trajectory(self.t[-1:], self.y[-1:], self.params, sampled_temperature=temperature)

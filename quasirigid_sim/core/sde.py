@@ -1,0 +1,533 @@
+"""The stochastic integrator of the thermal model (compiled): one step, and fixed steps to a time.
+
+docs/physics.md, "Thermal fluctuations", The integrator. One step of size h
+is a palindromic Strang splitting of exact noise sub-flows around one RK4
+step D of today's right-hand side (:func:`.equations.rhs`):
+
+* isothermal: ``X₁X₂X₃ V | D(h) | V X₃X₂X₁`` — X_α the exact Brownian
+  rotation about body axis α by √(2Td_α) ΔW, V the kicks v_α += √(Tγ_α/2) ΔW
+  (ΔW ~ N(0, h/2));
+* adiabatic: ``X₁X₂X₃ U₁U₂U₃ | D_κ(h) | U₃U₂U₁ X₃X₂X₁`` — D_κ with d and γ
+  multiplied by κ = 1 + 1/(2C) (Stratonovich form), the thermal energy
+  ℰ gaining what the loss integrals gain; X_α and U_α conserve E_mech + ℰ
+  exactly (a rotation of (v_α, √(ℰ/2)) for U_α).
+
+Weak order 2, strong order ½ (1 with additive noise only). Each D is checked
+by its energy balance (E_mech + losses is constant along D): a residual above
+``ENERGY_CHECK_TEMPERATURE``·T + ``ENERGY_CHECK_RELATIVE``·E_mech redoes it
+from the same state with the core's adaptive DOP853 (a posteriori check of
+the step; the a priori one is in :func:`.parameters.validate`).
+
+The kernels work on the extended state of :data:`.layout.N_THERMAL_STATE`
+numbers (ℰ at ``THERMAL_ENERGY``) and draw the step's normals from
+:func:`.rng.normals` by step index, so a path is a pure function of
+(seed, stream, replica) and the steps taken.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import dop853
+from ._compiled import inline_kernel, kernel
+from .equations import body_angular_momentum, current_moments, principal_inertia, quaternion_norm, rhs
+from .layout import (
+    E_DIFFUSION,
+    E_FRICTION,
+    N_PARAMS,
+    N_STATE,
+    N_THERMAL_STATE,
+    P_D,
+    P_GAMMA,
+    P_HEAT_CAPACITY,
+    P_MOMENT_LIMIT,
+    P_REST,
+    P_RIGID,
+    P_S,
+    P_SDE_DT,
+    P_SIGMA,
+    P_TEMPERATURE,
+    SHAPE_0,
+    SHAPE_RATE_0,
+    THERMAL_ENERGY,
+)
+from .rng import SLOTS_PER_STEP, normals
+
+#: slots of a step's normals: kicks of the first and second half, rotations of the first and second half
+KICK_FIRST, KICK_SECOND, TURN_FIRST, TURN_SECOND = 0, 3, 6, 9
+#: the drift's energy check: residual allowed per step, in units of T and of |E_mech|
+ENERGY_CHECK_TEMPERATURE, ENERGY_CHECK_RELATIVE = 1e-4, 1e-6
+#: DOP853 steps a redone drift may take before the step counts as failed (stiff: "step too small")
+FALLBACK_MAX_STEPS = 100_000
+#: the moment bound at T > 0 allows E_mech(0) + THERMAL_MARGIN·T (isothermal; an adiabatic body has
+#: E_mech ≤ E_mech(0) + ℰ(0) exactly): V_el beyond it has Boltzmann weight < e^-40 at the bound's factor 2
+THERMAL_MARGIN = 10.0
+#: below this |angle| cos and sin come from their Taylor series (error < 1e-21): the steps' angles are that
+#: small, and libm's cos and sin cost ~10× more
+_SERIES_ANGLE = 0.05
+
+
+def new_workspace() -> tuple[np.ndarray, ...]:
+    """Scratch arrays of one path (allocated once per run, not per step): see :func:`workspace`."""
+    return workspace()
+
+
+@kernel
+def workspace():  # pragma: no cover - compiled
+    """(RK4 stages and backup, DOP853 stages, DOP853 vectors, the step's normals, p with d and γ × κ,
+    body-frame S, 1/I, the sub-flows' amplitudes (turn, kick))."""
+    return (np.empty((6, N_THERMAL_STATE)), np.empty((dop853.N_K_ROWS, N_STATE)), np.empty((5, N_STATE)),
+            np.zeros(SLOTS_PER_STEP), np.empty(N_PARAMS), np.empty(3), np.empty(3), np.empty((2, 3)))
+
+
+# --- small helpers -----------------------------------------------------------------
+
+@inline_kernel
+def cos_sin(x):  # pragma: no cover - compiled
+    """(cos x, sin x), by their series to x¹⁰ / x¹¹ for small x."""
+    if abs(x) < _SERIES_ANGLE:
+        x2 = x * x
+        c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24 + x2 * (-1.0 / 720 + x2 * (1.0 / 40320 - x2 / 3628800))))
+        s = x * (1.0 + x2 * (-1.0 / 6 + x2 * (1.0 / 120 + x2 * (-1.0 / 5040 + x2 * (1.0 / 362880
+                                                                                     - x2 / 39916800)))))
+        return c, s
+    return math.cos(x), math.sin(x)
+
+
+@inline_kernel
+def rotate_body(x, axis, phi):  # pragma: no cover - compiled
+    """q ← q ⊗ (cos φ/2, sin φ/2 e_axis): the exact rotation by φ about a body axis."""
+    if phi == 0.0:
+        return
+    c, s = cos_sin(0.5 * phi)
+    w, i, j, k = x[0], x[1], x[2], x[3]
+    if axis == 0:
+        x[0], x[1], x[2], x[3] = w * c - i * s, i * c + w * s, j * c + k * s, k * c - j * s
+    elif axis == 1:
+        x[0], x[1], x[2], x[3] = w * c - j * s, i * c - k * s, j * c + w * s, k * c + i * s
+    else:
+        x[0], x[1], x[2], x[3] = w * c - k * s, i * c + j * s, j * c - i * s, k * c + w * s
+
+
+@inline_kernel
+def _normalise(x):  # pragma: no cover - compiled
+    norm = quaternion_norm(x)
+    for k in range(4):
+        x[k] /= norm
+
+
+@kernel
+def mechanical_energy(y, p):  # pragma: no cover - compiled
+    """E_mech = K_rot + K_dil + V_el of state ``y`` (the first N_STATE numbers)."""
+    norm = quaternion_norm(y)
+    s0, s1, s2 = body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm,
+                                       p[P_S], p[P_S + 1], p[P_S + 2])
+    m0, m1, m2 = current_moments(y, p)
+    i0, i1, i2 = principal_inertia(m0, m1, m2)
+    energy = 0.5 * (s0 * s0 / i0 + s1 * s1 / i1 + s2 * s2 / i2)
+    if p[P_RIGID] == 0.0:
+        energy += 2.0 * (y[SHAPE_RATE_0] ** 2 + y[SHAPE_RATE_0 + 1] ** 2 + y[SHAPE_RATE_0 + 2] ** 2)
+        energy += 0.5 * ((m0 - p[P_REST]) ** 2 / p[P_SIGMA] + (m1 - p[P_REST + 1]) ** 2 / p[P_SIGMA + 1]
+                         + (m2 - p[P_REST + 2]) ** 2 / p[P_SIGMA + 2])
+    return energy
+
+
+@inline_kernel
+def is_adiabatic(p):  # pragma: no cover - compiled
+    """An isolated body (C finite) rather than a bath (C = inf)."""
+    return np.isfinite(p[P_HEAT_CAPACITY])
+
+
+@inline_kernel
+def temperature_of(x, p):  # pragma: no cover - compiled
+    """T now: ℰ/C of an adiabatic body, the bath's T otherwise."""
+    if is_adiabatic(p):
+        return x[THERMAL_ENERGY] / p[P_HEAT_CAPACITY]
+    return p[P_TEMPERATURE]
+
+
+@kernel
+def prepare(x, p, pk):  # pragma: no cover - compiled
+    """Set p's moment bound for a path starting at ``x``, and pk = p with d, γ × κ (the adiabatic drift).
+
+    The bound is today's M_rest + 2 √(2 Σ E) (docs/physics.md, hazard 5) with E = E_mech + ℰ for an
+    adiabatic body (exact: E_mech never exceeds it) and E_mech + THERMAL_MARGIN·T in a bath.
+    """
+    energy = mechanical_energy(x, p)
+    energy += x[THERMAL_ENERGY] if is_adiabatic(p) else THERMAL_MARGIN * p[P_TEMPERATURE]
+    for a in range(3):
+        p[P_MOMENT_LIMIT + a] = p[P_REST + a] + 2.0 * np.sqrt(2.0 * p[P_SIGMA + a] * energy)
+    kappa = 1.0 + 0.5 / p[P_HEAT_CAPACITY]
+    for k in range(N_PARAMS):
+        pk[k] = p[k]
+    for a in range(3):
+        pk[P_D + a] = kappa * p[P_D + a]
+        pk[P_GAMMA + a] = kappa * p[P_GAMMA + a]
+
+
+# --- the drift D: RK4, checked by its energy balance ------------------------------------
+
+@inline_kernel
+def _rk4(x, p, h, ws):  # pragma: no cover - compiled
+    """One classical RK4 step of rhs on x[:N_STATE] (rows 0–3 of ws: stages, 4: the stage argument)."""
+    k1, k2, k3, k4, arg = ws[0], ws[1], ws[2], ws[3], ws[4]
+    rhs(x, p, k1)
+    for i in range(N_STATE):
+        arg[i] = x[i] + 0.5 * h * k1[i]
+    rhs(arg, p, k2)
+    for i in range(N_STATE):
+        arg[i] = x[i] + 0.5 * h * k2[i]
+    rhs(arg, p, k3)
+    for i in range(N_STATE):
+        arg[i] = x[i] + h * k3[i]
+    rhs(arg, p, k4)
+    for i in range(N_STATE):
+        x[i] += h * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) / 6.0
+
+
+@kernel
+def _drift_adaptive(x, p, h, rtol, atol, K, vec):  # pragma: no cover - compiled
+    """D over h by the core's adaptive DOP853 (the fallback): (status, nfev)."""
+    y, f, y_new, arg, dy = vec[0], vec[1], vec[2], vec[3], vec[4]
+    for i in range(N_STATE):
+        y[i] = x[i]
+    rhs(y, p, f)
+    nfev = 1
+    t = 0.0
+    h_abs = dop853.initial_step(y, f, p, h, rtol, atol)
+    nfev += 1
+    steps = 0
+    while t < h:
+        if steps >= FALLBACK_MAX_STEPS:
+            return dop853.STEP_TOO_SMALL, nfev
+        status, t_new, _, h_next, evals = dop853.step(y, f, t, h_abs, h, p, rtol, atol, K, y_new, arg, dy)
+        nfev += evals
+        steps += 1
+        if status != dop853.OK:
+            return status, nfev
+        status = dop853.accept(y, f, y_new, K, p)
+        if status != dop853.OK:
+            return status, nfev
+        t = t_new
+        h_abs = h_next
+    for i in range(N_STATE):
+        x[i] = y[i]
+    return dop853.OK, nfev
+
+
+@kernel
+def drift(x, p, h, temperature, rtol, atol, work):  # pragma: no cover - compiled
+    """The D sub-flow over h: (status, nfev, 1 if redone by DOP853 else 0)."""
+    ws = work[0]
+    mech = mechanical_energy(x, p)
+    before = mech + x[E_DIFFUSION] + x[E_FRICTION]
+    backup = ws[5]
+    for i in range(N_STATE):
+        backup[i] = x[i]
+    _rk4(x, p, h, ws)
+    residual = mechanical_energy(x, p) + x[E_DIFFUSION] + x[E_FRICTION] - before
+    if abs(residual) <= ENERGY_CHECK_TEMPERATURE * temperature + ENERGY_CHECK_RELATIVE * abs(mech):
+        return dop853.OK, 4, 0
+    for i in range(N_STATE):      # also a NaN residual: RK4 left the domain
+        x[i] = backup[i]
+    status, nfev = _drift_adaptive(x, p, h, rtol, atol, work[1], work[2])
+    return status, 4 + nfev, 1
+
+
+# --- one step ----------------------------------------------------------------------
+
+@kernel
+def isothermal_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compiled
+    """One isothermal step with normals xi; the amplitudes per standard normal are in work
+    (:func:`amplitudes`). Returns (status, nfev, fallbacks)."""
+    turn, kick = work[7][0], work[7][1]
+    for a in range(3):
+        rotate_body(x, a, turn[a] * xi[TURN_FIRST + a])
+    for a in range(3):
+        x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_FIRST + a]
+    status, nfev, fell_back = drift(x, p, h, p[P_TEMPERATURE], rtol, atol, work)
+    for a in range(3):
+        x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_SECOND + a]
+    for a in range(2, -1, -1):
+        rotate_body(x, a, turn[a] * xi[TURN_SECOND + a])
+    _normalise(x)
+    return status, nfev, fell_back
+
+
+@inline_kernel
+def _energy_of_angle(phi, k_axis, s1, s2, u1, u2):  # pragma: no cover - compiled
+    """K_rot after turning the body-frame pair (s1, s2) by φ (the component along the axis is fixed)."""
+    c, s = cos_sin(phi)
+    a = c * s1 + s * s2
+    b = -s * s1 + c * s2
+    return k_axis + 0.5 * (a * a * u1 + b * b * u2)
+
+
+@kernel
+def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compiled
+    """The adiabatic rotational noise of one axis over the Brownian increment dw.
+
+    Along it E_mech + ℰ = A is constant, so with ℰ = A − K_rot(φ) the angle obeys
+    dφ/dw = coef √(A − K_rot(φ)), coef = √(2 d_α / C): solved by its Taylor series to dw⁴
+    (odd local error O(dw⁵): weak O(h³)), or by RK4 in w on 8 sub-increments when ℰ changes by
+    more than ~10 % (stopping where ℰ reaches 0: √ℰ is not Lipschitz there and the sub-flow
+    alone reaches it; this is its minimal solution). ℰ is then set from the exact K_rot(φ).
+    sb, inv_i: body-frame S and 1/I of x (sb is updated). False if ℰ went negative.
+    """
+    if coef == 0.0 or dw == 0.0:
+        return True
+    b1 = 1 if axis == 0 else (2 if axis == 1 else 0)
+    b2 = 2 if axis == 0 else (0 if axis == 1 else 1)
+    s1, s2, u1, u2 = sb[b1], sb[b2], inv_i[b1], inv_i[b2]
+    k_axis = 0.5 * sb[axis] ** 2 * inv_i[axis]
+    g0 = x[THERMAL_ENERGY]
+    total = g0 + k_axis + 0.5 * (s1 * s1 * u1 + s2 * s2 * u2)
+    if g0 == 0.0:
+        return True               # no thermal energy, no noise: the sub-flow is the identity
+    if not g0 > 0:
+        return False
+    # g(φ) = A − K(φ): g' = −s1 s2 Δ, g'' = −(s2² − s1²) Δ, g''' = −4 g' (Δ = u1 − u2)
+    delta = u1 - u2
+    g1 = -s1 * s2 * delta
+    g2 = -(s2 * s2 - s1 * s1) * delta
+    g3 = -4.0 * g1
+    inv_g = 1.0 / g0
+    f0 = coef * math.sqrt(g0)
+    f1 = f0 * 0.5 * g1 * inv_g
+    f2 = f0 * (0.5 * g2 - 0.25 * g1 * g1 * inv_g) * inv_g
+    f3 = f0 * (0.5 * g3 - 0.75 * g1 * g2 * inv_g + 0.375 * g1 * g1 * g1 * inv_g * inv_g) * inv_g
+    if abs(f1 * dw) < 0.05:
+        w = dw
+        phi = w * (f0 + w * (0.5 * f0 * f1 + w * ((f0 * f0 * f2 + f0 * f1 * f1) / 6.0
+                                                + w * (f0 * f0 * f0 * f3 + 4.0 * f0 * f0 * f1 * f2
+                                                       + f0 * f1 * f1 * f1) / 24.0)))
+    else:
+        phi = 0.0
+        dws = dw / 8.0
+        for _ in range(8):
+            e1 = total - _energy_of_angle(phi, k_axis, s1, s2, u1, u2)
+            if not e1 > 0:
+                break
+            r1 = coef * math.sqrt(e1)
+            e2 = total - _energy_of_angle(phi + 0.5 * dws * r1, k_axis, s1, s2, u1, u2)
+            if not e2 >= 0:
+                break
+            r2 = coef * math.sqrt(e2)
+            e3 = total - _energy_of_angle(phi + 0.5 * dws * r2, k_axis, s1, s2, u1, u2)
+            if not e3 >= 0:
+                break
+            r3 = coef * math.sqrt(e3)
+            e4 = total - _energy_of_angle(phi + dws * r3, k_axis, s1, s2, u1, u2)
+            if not e4 >= 0:
+                break
+            trial = phi + dws * (r1 + 2.0 * (r2 + r3) + coef * math.sqrt(e4)) / 6.0
+            if not total - _energy_of_angle(trial, k_axis, s1, s2, u1, u2) >= 0:
+                break
+            phi = trial
+    c, s = cos_sin(phi)
+    a = c * s1 + s * s2
+    b = -s * s1 + c * s2
+    sb[b1] = a
+    sb[b2] = b
+    energy = total - k_axis - 0.5 * (a * a * u1 + b * b * u2)
+    if not energy >= 0:
+        if energy > -1e-12 * total:
+            energy = 0.0          # round-off at the boundary ℰ = 0
+        else:
+            return False
+    rotate_body(x, axis, phi)
+    x[THERMAL_ENERGY] = energy
+    return True
+
+
+@inline_kernel
+def _adiabatic_kicks(x, coef, sq, xi, first):  # pragma: no cover - compiled
+    """U_α for α = 0, 1, 2: (v_α, u = √(ℰ/2)) turned by coef_α √(h/2) ξ (exact; u ≥ 0 is kept)."""
+    u = math.sqrt(0.5 * x[THERMAL_ENERGY])
+    for a in range(3):
+        if coef[a] != 0.0:
+            v = x[SHAPE_RATE_0 + a]
+            c, s = cos_sin(coef[a] * sq * xi[first + a])
+            x[SHAPE_RATE_0 + a] = v * c + u * s
+            u = abs(u * c - v * s)
+    x[THERMAL_ENERGY] = 2.0 * u * u
+
+
+@inline_kernel
+def _adiabatic_turns(x, p, coef, sq, xi, first, sb, inv_i):  # pragma: no cover - compiled
+    """X_α for α = 0, 1, 2 (first half) or 2, 1, 0 (second half); False if ℰ went negative."""
+    norm = quaternion_norm(x)
+    sb[0], sb[1], sb[2] = body_angular_momentum(x[0] / norm, x[1] / norm, x[2] / norm, x[3] / norm,
+                                                p[P_S], p[P_S + 1], p[P_S + 2])
+    m0, m1, m2 = current_moments(x, p)
+    i0, i1, i2 = principal_inertia(m0, m1, m2)
+    inv_i[0], inv_i[1], inv_i[2] = 1.0 / i0, 1.0 / i1, 1.0 / i2
+    ok = True
+    for j in range(3):
+        a = j if first == TURN_FIRST else 2 - j
+        ok &= _adiabatic_turn(x, a, coef[a], sq * xi[first + a], sb, inv_i)
+    return ok
+
+
+@kernel
+def adiabatic_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compiled
+    """One adiabatic step with normals xi (amplitudes and p with d, γ × κ in work). Returns
+    (status, nfev, fallbacks)."""
+    pk, sb, inv_i = work[4], work[5], work[6]
+    turn, kick = work[7][0], work[7][1]
+    sq = math.sqrt(0.5 * h)
+    turning = turn[0] != 0.0 or turn[1] != 0.0 or turn[2] != 0.0
+    ok = True
+    if turning:
+        ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_FIRST, sb, inv_i)
+    _adiabatic_kicks(x, kick, sq, xi, KICK_FIRST)
+    losses = x[E_DIFFUSION] + x[E_FRICTION]
+    status, nfev, fell_back = drift(x, pk, h, x[THERMAL_ENERGY] / p[P_HEAT_CAPACITY], rtol, atol, work)
+    x[THERMAL_ENERGY] += x[E_DIFFUSION] + x[E_FRICTION] - losses
+    # the second half in reverse order: U₃U₂U₁ X₃X₂X₁ (the kicks commute with each other)
+    _adiabatic_kicks(x, kick, sq, xi, KICK_SECOND)
+    if turning:
+        ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_SECOND, sb, inv_i)
+    _normalise(x)
+    if status == dop853.OK and not ok:
+        status = dop853.NONFINITE
+    return status, nfev, fell_back
+
+
+# --- fixed steps to a time ---------------------------------------------------------------
+
+@inline_kernel
+def step_count(span, bound):  # pragma: no cover - compiled
+    """Equal steps of at most ``bound`` that cover ``span`` (a span of k·bound takes k, not k + 1)."""
+    return max(1, int(math.ceil(span / bound * (1.0 - 1e-12))))
+
+
+@inline_kernel
+def _checked(x, p):  # pragma: no cover - compiled
+    """OK, NONFINITE or MOMENTS_UNBOUNDED for the state after a step."""
+    for k in range(N_THERMAL_STATE):
+        if not np.isfinite(x[k]):
+            return dop853.NONFINITE
+    for a in range(3):
+        if x[SHAPE_0 + a] * x[SHAPE_0 + a] > p[P_MOMENT_LIMIT + a]:
+            return dop853.MOMENTS_UNBOUNDED
+    return dop853.OK
+
+
+@kernel
+def amplitudes(p, h, work):  # pragma: no cover - compiled
+    """The sub-flows' amplitudes per standard normal for steps of h, into work[7] = (turn, kick):
+    isothermal √(T d_α h) and √(T γ_α h)/2; adiabatic √(2 d_α / C) and √(γ_α / C) (× √(ℰ h/2) in the step).
+    Returns (kicking, turning): whether each channel has noise."""
+    turn, kick = work[7][0], work[7][1]
+    adiabatic = is_adiabatic(p)
+    for a in range(3):
+        if adiabatic:
+            turn[a] = math.sqrt(2.0 * p[P_D + a] / p[P_HEAT_CAPACITY])
+            kick[a] = math.sqrt(p[P_GAMMA + a] / p[P_HEAT_CAPACITY])
+        else:
+            turn[a] = math.sqrt(p[P_TEMPERATURE] * p[P_D + a] * h)
+            kick[a] = 0.5 * math.sqrt(p[P_TEMPERATURE] * p[P_GAMMA + a] * h)
+    return (kick[0] != 0.0 or kick[1] != 0.0 or kick[2] != 0.0), (turn[0] != 0.0 or turn[1] != 0.0 or turn[2] != 0.0)
+
+
+@inline_kernel
+def one_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compiled
+    """One step (isothermal or adiabatic), checked: (status, nfev, fallbacks)."""
+    if is_adiabatic(p):
+        status, nfev, fell_back = adiabatic_step(x, p, h, xi, rtol, atol, work)
+    else:
+        status, nfev, fell_back = isothermal_step(x, p, h, xi, rtol, atol, work)
+    if status == dop853.OK:
+        status = _checked(x, p)
+    return status, nfev, fell_back
+
+
+@kernel
+def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no cover - compiled
+    """Equal steps from t0 to exactly t1, each at most p[P_SDE_DT] (``prepare`` set p's bound and work's pk).
+
+    ``step`` is the index of the first step (it names its random numbers). Returns
+    (status, next step index, steps, nfev, fallbacks, time reached); a span needing more than
+    ``max_steps`` steps takes none and returns MAX_STEPS.
+    """
+    if not t1 > t0:
+        return dop853.OK, step, 0, 0, 0, t0
+    n = step_count(t1 - t0, p[P_SDE_DT])
+    if n > max_steps:
+        return dop853.MAX_STEPS, step, 0, 0, 0, t0
+    h = (t1 - t0) / n
+    kicking, turning = amplitudes(p, h, work)
+    xi = work[3]
+    nfev = 0
+    fallbacks = 0
+    for k in range(n):
+        if kicking and turning:     # a channel without noise draws nothing
+            normals(key, step, 0, SLOTS_PER_STEP, xi)
+        elif kicking:
+            normals(key, step, KICK_FIRST, 6, xi)
+        elif turning:
+            normals(key, step, TURN_FIRST, 6, xi)
+        status, evals, fell_back = one_step(x, p, h, xi, rtol, atol, work)
+        step += 1
+        nfev += evals
+        fallbacks += fell_back
+        if status != dop853.OK:
+            return status, step, k + 1, nfev, fallbacks, t0 + (k + 1) * h
+    return dop853.OK, step, n, nfev, fallbacks, t1
+
+
+@inline_kernel
+def store_sample(x, p, row):  # pragma: no cover - compiled
+    """A sample row: the state, then T if the row has room for it."""
+    for k in range(N_STATE):
+        row[k] = x[k]
+    if row.size > N_STATE:
+        row[N_STATE] = temperature_of(x, p)
+
+
+@kernel
+def advance_sampled(x, p, key, t, times, samples, i_sample, i_stop, t_final, step, max_steps, rtol, atol,
+                    work):  # pragma: no cover - compiled
+    """Land on times[i_sample:i_stop] in turn, storing each sample; then on t_final if
+    i_stop == times.size. Returns (status, t, i_sample, step, steps, nfev, fallbacks); t is where
+    the state is (after a failure: the failed step's end)."""
+    nsteps = 0
+    nfev = 0
+    fallbacks = 0
+    targets = i_stop + 1 if i_stop >= times.size else i_stop
+    while i_sample < targets:
+        target = times[i_sample] if i_sample < times.size else t_final
+        status, step, taken, evals, fell_back, reached = advance(x, p, key, t, target, step, max_steps - nsteps,
+                                                                 rtol, atol, work)
+        nsteps += taken
+        nfev += evals
+        fallbacks += fell_back
+        if status != dop853.OK:
+            return status, reached, i_sample, step, nsteps, nfev, fallbacks
+        t = reached
+        if i_sample < times.size:
+            store_sample(x, p, samples[i_sample])
+        i_sample += 1
+    return dop853.OK, t, min(i_sample, times.size), step, nsteps, nfev, fallbacks
+
+
+@kernel
+def advance_with_normals(x, p, h, xis, every, rtol, atol, out):  # pragma: no cover - compiled
+    """Steps of h with given normals xis (steps, 12), storing every ``every``-th state in ``out``
+    (out[0] = start): coupled paths at several h (accuracy studies and tests). Returns the status."""
+    work = workspace()
+    prepare(x, p, work[4])
+    amplitudes(p, h, work)
+    store_sample(x, p, out[0])
+    j = 1
+    for k in range(xis.shape[0]):
+        status, _, _ = one_step(x, p, h, xis[k], rtol, atol, work)
+        if status != dop853.OK:
+            return status
+        if (k + 1) % every == 0 and j < out.shape[0]:
+            store_sample(x, p, out[j])
+            j += 1
+    return dop853.OK
