@@ -144,7 +144,7 @@ def _normal(word, key0, key1, c0, c1, stream, high, slot):  # pragma: no cover -
     return _rejected(value, layer, key0, key1, c0, c1, stream, high, slot)
 
 
-@kernel
+@inline_kernel
 def normals(stream_key, step, first, count, out):  # pragma: no cover - compiled
     """Standard normals of slots first … first + count − 1 of ``step`` into out[first:first + count].
 

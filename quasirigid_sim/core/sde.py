@@ -102,6 +102,12 @@ def rotate_body(x, axis, phi):  # pragma: no cover - compiled
     if phi == 0.0:
         return
     c, s = cos_sin(0.5 * phi)
+    _turn_quaternion(x, axis, c, s)
+
+
+@inline_kernel
+def _turn_quaternion(x, axis, c, s):  # pragma: no cover - compiled
+    """q ← q ⊗ (c, s e_axis) with c, s the cosine and sine of half the angle."""
     w, i, j, k = x[0], x[1], x[2], x[3]
     if axis == 0:
         x[0], x[1], x[2], x[3] = w * c - i * s, i * c + w * s, j * c + k * s, k * c - j * s
@@ -118,7 +124,7 @@ def _normalise(x):  # pragma: no cover - compiled
         x[k] /= norm
 
 
-@kernel
+@inline_kernel
 def mechanical_energy(y, p):  # pragma: no cover - compiled
     """E_mech = K_rot + K_dil + V_el of state ``y`` (the first N_STATE numbers)."""
     norm = quaternion_norm(y)
@@ -169,10 +175,12 @@ def prepare(x, p, pk):  # pragma: no cover - compiled
 
 # --- the drift D: RK4, checked by its energy balance ------------------------------------
 
+# The hot kernels take their scratch arrays one by one, unpacked once per advance: a row view
+# (ws[0]) or a tuple item made per step costs reference counting (~0.3 µs per step measured).
+
 @inline_kernel
-def _rk4(x, p, h, ws):  # pragma: no cover - compiled
-    """One classical RK4 step of rhs on x[:N_STATE] (rows 0–3 of ws: stages, 4: the stage argument)."""
-    k1, k2, k3, k4, arg = ws[0], ws[1], ws[2], ws[3], ws[4]
+def _rk4(x, p, h, k1, k2, k3, k4, arg):  # pragma: no cover - compiled
+    """One classical RK4 step of rhs on x[:N_STATE] (k1–k4: stages, arg: the stage argument)."""
     rhs(x, p, k1)
     for i in range(N_STATE):
         arg[i] = x[i] + 0.5 * h * k1[i]
@@ -217,37 +225,35 @@ def _drift_adaptive(x, p, h, rtol, atol, K, vec):  # pragma: no cover - compiled
     return dop853.OK, nfev
 
 
-@kernel
-def drift(x, p, h, temperature, rtol, atol, work):  # pragma: no cover - compiled
+@inline_kernel
+def drift(x, p, h, temperature, rtol, atol, k1, k2, k3, k4, arg, backup, K, vec):  # pragma: no cover
     """The D sub-flow over h: (status, nfev, 1 if redone by DOP853 else 0)."""
-    ws = work[0]
     mech = mechanical_energy(x, p)
     before = mech + x[E_DIFFUSION] + x[E_FRICTION]
-    backup = ws[5]
     for i in range(N_STATE):
         backup[i] = x[i]
-    _rk4(x, p, h, ws)
+    _rk4(x, p, h, k1, k2, k3, k4, arg)
     residual = mechanical_energy(x, p) + x[E_DIFFUSION] + x[E_FRICTION] - before
     if abs(residual) <= ENERGY_CHECK_TEMPERATURE * temperature + ENERGY_CHECK_RELATIVE * abs(mech):
         return dop853.OK, 4, 0
     for i in range(N_STATE):      # also a NaN residual: RK4 left the domain
         x[i] = backup[i]
-    status, nfev = _drift_adaptive(x, p, h, rtol, atol, work[1], work[2])
+    status, nfev = _drift_adaptive(x, p, h, rtol, atol, K, vec)
     return status, 4 + nfev, 1
 
 
 # --- one step ----------------------------------------------------------------------
 
-@kernel
-def isothermal_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compiled
-    """One isothermal step with normals xi; the amplitudes per standard normal are in work
+@inline_kernel
+def isothermal_step(x, p, h, xi, rtol, atol, turn, kick, k1, k2, k3, k4, arg, backup, K,
+                    vec):  # pragma: no cover - compiled
+    """One isothermal step with normals xi and the sub-flows' amplitudes per standard normal
     (:func:`amplitudes`). Returns (status, nfev, fallbacks)."""
-    turn, kick = work[7][0], work[7][1]
     for a in range(3):
         rotate_body(x, a, turn[a] * xi[TURN_FIRST + a])
     for a in range(3):
         x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_FIRST + a]
-    status, nfev, fell_back = drift(x, p, h, p[P_TEMPERATURE], rtol, atol, work)
+    status, nfev, fell_back = drift(x, p, h, p[P_TEMPERATURE], rtol, atol, k1, k2, k3, k4, arg, backup, K, vec)
     for a in range(3):
         x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_SECOND + a]
     for a in range(2, -1, -1):
@@ -265,7 +271,7 @@ def _energy_of_angle(phi, k_axis, s1, s2, u1, u2):  # pragma: no cover - compile
     return k_axis + 0.5 * (a * a * u1 + b * b * u2)
 
 
-@kernel
+@inline_kernel
 def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compiled
     """The adiabatic rotational noise of one axis over the Brownian increment dw.
 
@@ -326,7 +332,8 @@ def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compile
             if not total - _energy_of_angle(trial, k_axis, s1, s2, u1, u2) >= 0:
                 break
             phi = trial
-    c, s = cos_sin(phi)
+    ch, sh = cos_sin(0.5 * phi)   # the half angle turns the quaternion; the double-angle formulas, s
+    c, s = 1.0 - 2.0 * sh * sh, 2.0 * sh * ch
     a = c * s1 + s * s2
     b = -s * s1 + c * s2
     sb[b1] = a
@@ -337,7 +344,7 @@ def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compile
             energy = 0.0          # round-off at the boundary ℰ = 0
         else:
             return False
-    rotate_body(x, axis, phi)
+    _turn_quaternion(x, axis, ch, sh)
     x[THERMAL_ENERGY] = energy
     return True
 
@@ -371,12 +378,11 @@ def _adiabatic_turns(x, p, coef, sq, xi, first, sb, inv_i):  # pragma: no cover 
     return ok
 
 
-@kernel
-def adiabatic_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compiled
-    """One adiabatic step with normals xi (amplitudes and p with d, γ × κ in work). Returns
-    (status, nfev, fallbacks)."""
-    pk, sb, inv_i = work[4], work[5], work[6]
-    turn, kick = work[7][0], work[7][1]
+@inline_kernel
+def adiabatic_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4, arg, backup, K,
+                   vec):  # pragma: no cover - compiled
+    """One adiabatic step with normals xi, the amplitudes (:func:`amplitudes`) and pk = p with d, γ × κ.
+    Returns (status, nfev, fallbacks)."""
     sq = math.sqrt(0.5 * h)
     turning = turn[0] != 0.0 or turn[1] != 0.0 or turn[2] != 0.0
     ok = True
@@ -384,7 +390,8 @@ def adiabatic_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compile
         ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_FIRST, sb, inv_i)
     _adiabatic_kicks(x, kick, sq, xi, KICK_FIRST)
     losses = x[E_DIFFUSION] + x[E_FRICTION]
-    status, nfev, fell_back = drift(x, pk, h, x[THERMAL_ENERGY] / p[P_HEAT_CAPACITY], rtol, atol, work)
+    status, nfev, fell_back = drift(x, pk, h, x[THERMAL_ENERGY] / p[P_HEAT_CAPACITY], rtol, atol, k1, k2, k3, k4,
+                                    arg, backup, K, vec)
     x[THERMAL_ENERGY] += x[E_DIFFUSION] + x[E_FRICTION] - losses
     # the second half in reverse order: U₃U₂U₁ X₃X₂X₁ (the kicks commute with each other)
     _adiabatic_kicks(x, kick, sq, xi, KICK_SECOND)
@@ -434,12 +441,15 @@ def amplitudes(p, h, work):  # pragma: no cover - compiled
 
 
 @inline_kernel
-def one_step(x, p, h, xi, rtol, atol, work):  # pragma: no cover - compiled
+def one_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4, arg, backup, K,
+             vec):  # pragma: no cover - compiled
     """One step (isothermal or adiabatic), checked: (status, nfev, fallbacks)."""
     if is_adiabatic(p):
-        status, nfev, fell_back = adiabatic_step(x, p, h, xi, rtol, atol, work)
+        status, nfev, fell_back = adiabatic_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4,
+                                                 arg, backup, K, vec)
     else:
-        status, nfev, fell_back = isothermal_step(x, p, h, xi, rtol, atol, work)
+        status, nfev, fell_back = isothermal_step(x, p, h, xi, rtol, atol, turn, kick, k1, k2, k3, k4, arg, backup,
+                                                  K, vec)
     if status == dop853.OK:
         status = _checked(x, p)
     return status, nfev, fell_back
@@ -460,7 +470,9 @@ def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no
         return dop853.MAX_STEPS, step, 0, 0, 0, t0
     h = (t1 - t0) / n
     kicking, turning = amplitudes(p, h, work)
-    xi = work[3]
+    stages, K, vec, xi, pk, sb, inv_i, amp = work
+    k1, k2, k3, k4, arg, backup = stages[0], stages[1], stages[2], stages[3], stages[4], stages[5]
+    turn, kick = amp[0], amp[1]
     nfev = 0
     fallbacks = 0
     for k in range(n):
@@ -470,7 +482,8 @@ def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no
             normals(key, step, KICK_FIRST, 6, xi)
         elif turning:
             normals(key, step, TURN_FIRST, 6, xi)
-        status, evals, fell_back = one_step(x, p, h, xi, rtol, atol, work)
+        status, evals, fell_back = one_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4,
+                                            arg, backup, K, vec)
         step += 1
         nfev += evals
         fallbacks += fell_back
@@ -519,12 +532,14 @@ def advance_with_normals(x, p, h, xis, every, rtol, atol, out):  # pragma: no co
     """Steps of h with given normals xis (steps, 12), storing every ``every``-th state in ``out``
     (out[0] = start): coupled paths at several h (accuracy studies and tests). Returns the status."""
     work = workspace()
-    prepare(x, p, work[4])
+    stages, K, vec, _, pk, sb, inv_i, amp = work
+    prepare(x, p, pk)
     amplitudes(p, h, work)
     store_sample(x, p, out[0])
     j = 1
     for k in range(xis.shape[0]):
-        status, _, _ = one_step(x, p, h, xis[k], rtol, atol, work)
+        status, _, _ = one_step(x, p, pk, h, xis[k], rtol, atol, amp[0], amp[1], sb, inv_i, stages[0], stages[1],
+                                stages[2], stages[3], stages[4], stages[5], K, vec)
         if status != dop853.OK:
             return status
         if (k + 1) % every == 0 and j < out.shape[0]:
