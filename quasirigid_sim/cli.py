@@ -23,17 +23,21 @@ from .core.parameters import (
     RTOL_RANGE,
     S_NORM_RANGE,
     SIGMA_MIN,
+    THERMAL_MODES,
     ParameterError,
     SimParameters,
     finite_number,
     number_text,
     range_text,
 )
+from .core.relaxed_state import STEP_PER_RATE_DEFAULT, STEP_PER_RATE_LIMIT
 from .core.run import DEFAULT_DT_OUT, DEFAULT_T_END
 from .progress import Progress
 from .sweep.spec import SpecError
 
 DEFAULTS = SimParameters()   # every default shown below comes from here
+#: share of stochastic steps redone by DOP853 above which `run` says sde_dt is large for the run
+FALLBACK_WARNING = 0.01
 
 
 def _show(values) -> str:
@@ -57,6 +61,16 @@ def _axis_arg(name: str, values: list[float] | None) -> Any:
     if len(values) not in (1, 3):
         raise ParameterError(name, values, "1 number (isotropic) or 3 numbers (per principal axis)")
     return values[0] if len(values) == 1 else values
+
+
+def _seed_arg(text: str | None) -> int | None:
+    """--seed as an integer (the core checks its range); '1.5' or 'x' is refused naming the parameter."""
+    if text is None:
+        return None
+    try:
+        return int(text, 10)
+    except ValueError:
+        raise ParameterError("seed", text, "an integer in [0, 2^64)") from None
 
 
 def _vec_arg(name: str, values: list[float] | None) -> Any:
@@ -85,6 +99,9 @@ def build_parameters(args: argparse.Namespace) -> tuple[SimParameters, dict[str,
         "rtol": args.rtol,
         "atol": args.atol,
     }
+    for key in ("temperature", "thermal", "heat_capacity", "sde_dt"):     # the run command's thermal flags
+        overrides[key] = getattr(args, key, None)
+    overrides["seed"] = _seed_arg(getattr(args, "seed", None))
     if args.exact_initial_state:
         if args.initial_rotvec is not None:
             raise ParameterError("initial_rotvec", args.initial_rotvec,
@@ -138,6 +155,24 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
                    help=f"absolute tolerance in {range_text(*ATOL_RANGE)} (default {DEFAULTS.atol:g})")
 
 
+def _add_thermal_flags(p: argparse.ArgumentParser) -> None:
+    """The thermal model's flags (docs/physics.md, "Thermal fluctuations"), defaults and ranges from the core."""
+    g = p.add_argument_group("thermal fluctuations (k_B = 1; override the config file)")
+    g.add_argument("--temperature", type=float, metavar="KT",
+                   help=f"temperature T ≥ 0 in the model's energy units (default {DEFAULTS.temperature:g}: the "
+                        "deterministic model); adiabatic: T(0)")
+    g.add_argument("--thermal", choices=THERMAL_MODES,
+                   help=f"a bath at fixed T, or an isolated body that heats while it aligns (default {DEFAULTS.thermal})")
+    g.add_argument("--heat-capacity", type=float, metavar="C",
+                   help="heat capacity C > 0 of an adiabatic body (thermal energy C T), required with --thermal adiabatic")
+    g.add_argument("--seed", metavar="N", help=f"key of the random streams, an integer in [0, 2^64) "
+                   f"(default {DEFAULTS.seed}); the same seed gives the same path")
+    g.add_argument("--sde-dt", type=float, metavar="DT",
+                   help=f"largest step of the stochastic integrator (default {STEP_PER_RATE_DEFAULT:g}/|λ|max, "
+                        f"|λ|max the drift's fastest rate: 0.05 for the presets); refused above "
+                        f"{STEP_PER_RATE_LIMIT:g}/|λ|max")
+
+
 def _run_value(values: dict[str, Any], key: str, default: float) -> float:
     """A run key (t_end, dt_out) of a parameter file; the range is checked with the flags' values."""
     return finite_number(key, values.get(key, default), "a finite number > 0")
@@ -148,10 +183,11 @@ def _add_run(sub: Any) -> None:
         "Integrate t = 0..t_end, print the verdict (flipping / relaxed / blew_up), "
         "flip times, relaxation time, final energies and moments."))
     _add_model_flags(run)
+    _add_thermal_flags(run)
     run.add_argument("--t-end", type=float, help=f"end time > 0 (default {DEFAULT_T_END:g})")
     run.add_argument("--dt-out", type=float, help=f"sample interval (default {DEFAULT_DT_OUT:g})")
     run.add_argument("--csv", metavar="PATH", help="write the samples: t,qw,qx,qy,qz,M1..3,Pi1..3,"
-                     "I1..3,K_rot,K_dil,V_el,E_mech,E_dissipated")
+                     "I1..3,K_rot,K_dil,V_el,E_mech,E_dissipated,T (and E_thermal = C T if adiabatic)")
     run.add_argument("--mcap", metavar="PATH", help="write the node's topics to an MCAP file (ROS 2 CDR)")
     run.add_argument("--overwrite", action="store_true", help="replace an existing --csv / --mcap file "
                      "(default: refuse it)")
@@ -182,7 +218,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         write_trajectory(args.mcap, result.trajectory, summary.events, overwrite=args.overwrite)
     print(summary.as_text())
-    print(f"solver: {result.stats.nsteps} steps, {result.stats.nfev} evaluations")
+    stats = result.stats
+    if params.thermal_noise:
+        print(f"solver: {stats.nsteps} stochastic steps of at most sde_dt = {params.sde_step:.4g}, {stats.nfev} "
+              f"evaluations, {stats.fallbacks} drifts redone by DOP853 (energy check)")
+        if stats.fallbacks > FALLBACK_WARNING * max(stats.nsteps, 1):
+            print(f"note: {stats.fallbacks / stats.nsteps:.1%} of the drifts failed the energy check: sde_dt is "
+                  "large for this run (each redone drift costs dozens of evaluations); a smaller --sde-dt is cheaper")
+    else:
+        print(f"solver: {stats.nsteps} steps, {stats.nfev} evaluations")
     if args.csv:
         print(f"wrote {args.csv} ({len(result.trajectory)} rows)")
     if args.mcap:

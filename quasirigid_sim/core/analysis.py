@@ -156,6 +156,11 @@ class RunSummary:
         return TailFit(int(self._get("tail_fit")))
 
     @property
+    def temperature_final(self) -> float:
+        """T at the end: the bath's, or an adiabatic body's ℰ/C (0 for the deterministic model)."""
+        return self._get("temperature_final")
+
+    @property
     def t_end(self) -> float:
         """Time of the last sample."""
         return self._get("t_final")
@@ -192,6 +197,8 @@ class RunSummary:
                      f"{np.degrees(self._get('final_precession_angle')):.4g} deg")
         e = self.final_energies
         lines.append(f"final (t = {self.t_end:g}): " + ", ".join(f"{k} = {v:.10g}" for k, v in e.items()))
+        if self.temperature_final > 0:
+            lines.append(f"final temperature T = {self.temperature_final:.6g}")
         lines.append("final moments M = " + np.array2string(self.final_moments, precision=6)
                      + ", inertia I = " + np.array2string(self.final_inertia, precision=6))
         return "\n".join(lines)

@@ -546,3 +546,16 @@ def advance_with_normals(x, p, h, xis, every, rtol, atol, out):  # pragma: no co
             store_sample(x, p, out[j])
             j += 1
     return dop853.OK
+
+
+def coarse_normals(normals_fine: np.ndarray) -> np.ndarray:
+    """The normals (steps/2, 12) of steps 2h on the Brownian path of ``normals_fine`` (steps, 12) at h:
+    the coarse first half is fine step 2k, the second half fine step 2k + 1, each half's increment the
+    sum of two (coupled paths: their differences resolve weak errors far below a mean's noise)."""
+    first, second = normals_fine[0::2], normals_fine[1::2]
+    out = np.empty_like(first)
+    for a in range(3):
+        for one, two in ((KICK_FIRST + a, KICK_SECOND + a), (TURN_FIRST + a, TURN_SECOND + a)):
+            out[:, one] = (first[:, one] + first[:, two]) / math.sqrt(2.0)
+            out[:, two] = (second[:, one] + second[:, two]) / math.sqrt(2.0)
+    return out

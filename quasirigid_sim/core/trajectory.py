@@ -179,6 +179,8 @@ class Trajectory:
     def axis_alignment(self) -> np.ndarray:
         """e_α · Ŝ, (n, 3): cosines between the principal axes and S."""
         s_norm = np.linalg.norm(self.params.angular_momentum)
+        if s_norm == 0:   # S = 0 (T > 0): no axis of the spin
+            return np.full((self.t.size, 3), np.nan)
         return self.angular_momentum_body / s_norm
 
     @cached_property
