@@ -294,21 +294,16 @@ def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compile
         return True               # no thermal energy, no noise: the sub-flow is the identity
     if not g0 > 0:
         return False
-    # g(φ) = A − K(φ): g' = −s1 s2 Δ, g'' = −(s2² − s1²) Δ, g''' = −4 g' (Δ = u1 − u2)
+    # g(φ) = A − K(φ): g′ = −s1 s2 Δ, g″ = −(s2² − s1²) Δ, g‴ = −4 g′ (Δ = u1 − u2). With
+    # y = coef √g₀ dw, u = g′/g₀ and v = g″/g₀ the series of φ(dw) to dw⁴ is
+    # φ = y (1 + y (u/4 + y (v/12 + y u (v − 8)/96)))
     delta = u1 - u2
-    g1 = -s1 * s2 * delta
-    g2 = -(s2 * s2 - s1 * s1) * delta
-    g3 = -4.0 * g1
     inv_g = 1.0 / g0
-    f0 = coef * math.sqrt(g0)
-    f1 = f0 * 0.5 * g1 * inv_g
-    f2 = f0 * (0.5 * g2 - 0.25 * g1 * g1 * inv_g) * inv_g
-    f3 = f0 * (0.5 * g3 - 0.75 * g1 * g2 * inv_g + 0.375 * g1 * g1 * g1 * inv_g * inv_g) * inv_g
-    if abs(f1 * dw) < 0.05:
-        w = dw
-        phi = w * (f0 + w * (0.5 * f0 * f1 + w * ((f0 * f0 * f2 + f0 * f1 * f1) / 6.0
-                                                + w * (f0 * f0 * f0 * f3 + 4.0 * f0 * f0 * f1 * f2
-                                                       + f0 * f1 * f1 * f1) / 24.0)))
+    u = -s1 * s2 * delta * inv_g
+    v = -(s2 * s2 - s1 * s1) * delta * inv_g
+    y = coef * math.sqrt(g0) * dw
+    if abs(0.5 * u * y) < 0.05:
+        phi = y * (1.0 + y * (0.25 * u + y * (v / 12.0 + y * u * (v - 8.0) / 96.0)))
     else:
         phi = 0.0
         dws = dw / 8.0
