@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from data.make_t0_golden import node_ticks
 
-from quasirigid_sim import Integrator, SimParameters, simulate
+from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.core.batch import Bodies, run_batch
 from quasirigid_sim.core.equations import pack_parameters
 from quasirigid_sim.core.layout import P_NOISE, SUMMARY
@@ -57,22 +58,8 @@ def test_t0_simulate_is_bit_identical_to_f7f864d(case):
 
 
 def test_t0_node_ticks_are_bit_identical_to_f7f864d():
-    integ = Integrator(SimParameters())
-    states, times = [], []
-    for tick in range(600):
-        if tick == 150:
-            integ.set_parameters(integ.params.replace(d=0.3))
-        if tick == 300:
-            integ.set_parameters(integ.params.replace(gamma=[0.01, 0.2, 0.05]))
-        if tick == 450:
-            integ.set_parameters(integ.params.replace(sigma=0.05))
-        integ.advance(integ.t + 0.01 * (1 + tick % 3))
-        states.append(integ.y.copy())
-        times.append(integ.t)
-    assert np.array_equal(np.array(states), GOLDEN["ticks_y"])
-    assert np.array_equal(np.array(times), GOLDEN["ticks_t"])
-    assert [integ.stats.nsteps, integ.stats.nfev] == GOLDEN["ticks_stats"].tolist()
-    assert np.array_equal(integ.advance(integ.t + 5.0, integ.t + np.linspace(0.0, 5.0, 41)), GOLDEN["ticks_sampled"])
+    for key, value in node_ticks().items():
+        assert np.array_equal(value, GOLDEN[f"ticks_{key}"]), key
 
 
 def test_noise_needs_dissipation_and_a_temperature():

@@ -146,6 +146,14 @@ def finish_thermal(o, t, y, temperature, p, local, spread, status, nsteps, nfev,
         out[S_VERDICT] = V_THERMAL
 
 
+@kernel
+def _observer(g):  # pragma: no cover - compiled
+    """A fresh observer state, the thresholds it is fed with, and its scratch triples."""
+    o = np.empty(N_OBSERVER)
+    init_observer(o)
+    return o, np.empty(g.size), np.empty(3), np.empty(3)
+
+
 # --- the batch --------------------------------------------------------------------------
 
 @inline_kernel
@@ -163,11 +171,7 @@ def run_body(y0, p, key, rtol, atol, t_end, dt_out, n_samples, g, max_steps, out
     start_state(y0, p, x)
     work = sde.workspace()
     sde.prepare(x, p, work[4])
-    o = np.empty(N_OBSERVER)
-    init_observer(o)
-    local = np.empty(g.size)
-    n = np.empty(3)
-    inertia = np.empty(3)
+    o, local, n, inertia = _observer(g)
     t = 0.0
     step = 0
     nsteps = 0
@@ -316,11 +320,7 @@ class ThermalPath:
 
 @kernel
 def _summarise(ts, ys, temperatures, p, g, status, nsteps, nfev, fallbacks, out):  # pragma: no cover
-    o = np.empty(N_OBSERVER)
-    init_observer(o)
-    local = np.empty(g.size)
-    n = np.empty(3)
-    inertia = np.empty(3)
+    o, local, n, inertia = _observer(g)
     spread = 0.0
     for i in range(ts.size):
         spread = observe_thermal(o, ts[i], ys[i], temperatures[i], p, g, local, n, inertia)

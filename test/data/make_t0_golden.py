@@ -48,6 +48,25 @@ VERDICT_POINTS = [
 ]
 
 
+def node_ticks() -> dict[str, np.ndarray]:
+    """The node's path: ticks of 10–30 ms with d, gamma, sigma changed between them, then one sampled
+    advance: the states and times after each tick, the work counters, the samples."""
+    integ = Integrator(SimParameters())
+    states, times = [], []
+    for tick in range(600):
+        if tick == 150:
+            integ.set_parameters(integ.params.replace(d=0.3))
+        if tick == 300:
+            integ.set_parameters(integ.params.replace(gamma=[0.01, 0.2, 0.05]))
+        if tick == 450:
+            integ.set_parameters(integ.params.replace(sigma=0.05))
+        integ.advance(integ.t + 0.01 * (1 + tick % 3))
+        states.append(integ.y.copy())
+        times.append(integ.t)
+    return {"y": np.array(states), "t": np.array(times), "stats": np.array([integ.stats.nsteps, integ.stats.nfev]),
+            "sampled": integ.advance(integ.t + 5.0, integ.t + np.linspace(0.0, 5.0, 41))}
+
+
 def main() -> None:
     meta: dict = {"fields": [f.name for f in SUMMARY.fields], "widths": [f.width for f in SUMMARY.fields]}
     arrays: dict[str, np.ndarray] = {}
@@ -70,23 +89,8 @@ def main() -> None:
         summary = result.summary()
         arrays[f"simulate_{case}_row"] = summary.row
         arrays[f"simulate_{case}_flips"] = np.array(summary.flip_times)
-    # the node's path: 10 ms ticks with d, gamma, sigma changed between them, and one sampled advance
-    integ = Integrator(SimParameters())
-    states, times = [], []
-    for tick in range(600):
-        if tick == 150:
-            integ.set_parameters(integ.params.replace(d=0.3))
-        if tick == 300:
-            integ.set_parameters(integ.params.replace(gamma=[0.01, 0.2, 0.05]))
-        if tick == 450:
-            integ.set_parameters(integ.params.replace(sigma=0.05))
-        integ.advance(integ.t + 0.01 * (1 + tick % 3))
-        states.append(integ.y.copy())
-        times.append(integ.t)
-    arrays["ticks_y"] = np.array(states)
-    arrays["ticks_t"] = np.array(times)
-    arrays["ticks_stats"] = np.array([integ.stats.nsteps, integ.stats.nfev])
-    arrays["ticks_sampled"] = integ.advance(integ.t + 5.0, integ.t + np.linspace(0.0, 5.0, 41))
+    for key, value in node_ticks().items():
+        arrays[f"ticks_{key}"] = value
     np.savez_compressed(HERE / "t0_golden.npz", **arrays)
     (HERE / "t0_golden.json").write_text(json.dumps(meta, indent=1) + "\n")
     verdicts = {name: int(arrays[f"row_{name}"][SUMMARY.offset("verdict")]) for name, *_ in VERDICT_POINTS}
