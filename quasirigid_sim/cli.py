@@ -141,7 +141,7 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--mass", type=float, help=f"body mass m > 0 (default {DEFAULTS.mass:g})")
     g.add_argument("--angular-momentum", type=float, nargs="+", metavar="S",
                    help=f"angular momentum S, lab frame, 3 numbers, {number_text(S_NORM_RANGE[0])} ≤ |S| ≤ "
-                        f"{number_text(S_NORM_RANGE[1])} "
+                        f"{number_text(S_NORM_RANGE[1])}, or 0 at --temperature > 0 "
                         f"(default {_show(DEFAULTS.angular_momentum)})")
     g.add_argument("--initial-rotvec", type=float, nargs="+", metavar="X",
                    help=f"initial rotation vector Λ(0) X Y Z, body→lab (default and presets: "

@@ -346,7 +346,8 @@ def validate(p: SimParameters) -> None:
     if not (S_NORM_RANGE[0] <= s_norm <= S_NORM_RANGE[1] or (s_norm == 0 and p.thermal_noise)):
         raise ParameterError("angular_momentum", p.angular_momentum,
                              f"3 finite numbers with {number_text(S_NORM_RANGE[0])} ≤ |S| ≤ "
-                             f"{number_text(S_NORM_RANGE[1])}, or S = 0 at temperature > 0 with d or gamma > 0")
+                             f"{number_text(S_NORM_RANGE[1])}, or S = 0 at temperature > 0 with d or gamma > 0 "
+                             "(without thermal noise a body without spin never turns: every Ŝ summary is undefined)")
     setter(p, "angular_momentum", s)
     setter(p, "initial_rotvec", vector3("initial_rotvec", p.initial_rotvec))
     if p.initial_moments is not None:
