@@ -30,16 +30,33 @@ def golden():
         return {k: data[k] for k in data.files}
 
 
+#: what thermal fluctuations added after f7f864d: summary columns (0 at T = 0, held by test_thermal_t0)
+#: and parameters appended to the packed vector
+THERMAL_COLUMNS = ("temperature_final", "drift_fallbacks")
+GOLDEN_COLUMNS = np.concatenate([np.arange(L.N_SUMMARY)[L.SUMMARY.slice(f.name)] for f in L.SUMMARY.fields
+                                 if f.name not in THERMAL_COLUMNS])
+
+
+def _golden_columns(rows: np.ndarray) -> np.ndarray:
+    """The columns of f7f864d's summary row, in its order."""
+    return rows[:, GOLDEN_COLUMNS]
+
+
 def _groups(golden):
     for k, (name, params, t_end, max_steps) in enumerate(batch_groups()):
         bodies = Bodies.from_parameters(params)
         # the inputs are those the golden rows were made from (else a parameter change, not the kernel, moved them)
-        assert np.array_equal(bodies.packed, golden[f"batch{k}_packed"]), name
+        old = golden[f"batch{k}_packed"]
+        assert np.array_equal(bodies.packed[:, :old.shape[1]], old), name
+        assert (bodies.packed[:, L.P_NOISE] == 0).all(), name
         assert np.array_equal(bodies.y0, golden[f"batch{k}_y0"]), name
         yield name, bodies, t_end, max_steps, golden[f"batch{k}_rows"]
 
 
 def _differing(rows: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Rows (of today's layout) that differ from the golden ones in f7f864d's columns; the thermal ones are 0."""
+    assert (rows[:, np.r_[tuple(L.SUMMARY.slice(name) for name in THERMAL_COLUMNS)]] == 0).all()
+    rows = _golden_columns(rows)
     same = (rows == ref) | (np.isnan(rows) & np.isnan(ref))
     return np.nonzero(~same.all(axis=1))[0]
 
@@ -47,7 +64,8 @@ def _differing(rows: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def test_golden_sets_hold_every_verdict_and_the_reachable_solver_statuses(golden):
     rows = np.concatenate([golden[f"batch{k}_rows"] for k in range(len(batch_groups()))])
     assert len(rows) >= 400
-    assert set(rows[:, L.S_VERDICT].astype(int)) == {int(v) for v in Verdict}
+    # every verdict of the deterministic model; NO_SPIN and THERMAL need T > 0
+    assert set(rows[:, L.S_VERDICT].astype(int)) == {int(v) for v in Verdict} - {Verdict.NO_SPIN, Verdict.THERMAL}
     # NONFINITE (1) is not reached by a valid body: an accepted step is finite (test_physics checks the test)
     assert set(rows[:, L.S_STATUS].astype(int)) == {0, 2, 3, 4}
 

@@ -13,6 +13,7 @@ from golden_runs import issue_points
 
 from quasirigid_sim.core import batch, lanes
 from quasirigid_sim.core.batch import Bodies, run_batch
+from quasirigid_sim.core.layout import N_PARAMS, N_STATE
 from quasirigid_sim.core.parameters import ParameterError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,7 +87,8 @@ def test_progress_counts_finished_bodies_from_the_calling_thread():
 
 
 def test_an_empty_batch_has_no_rows():
-    assert run_batch(Bodies(np.empty((0, 12)), np.empty((0, 19)), np.empty(0), np.empty(0)), 1.0, 0.5).shape[0] == 0
+    assert run_batch(Bodies(np.empty((0, N_STATE)), np.empty((0, N_PARAMS)), np.empty(0), np.empty(0)), 1.0,
+                     0.5).shape[0] == 0
 
 
 @pytest.mark.slow

@@ -32,42 +32,63 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from . import thermal
 from .equations import initial_state, pack_parameters
 from .lanes import STAT_FINISHED, Lanes, lane_count
-from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_REST, P_S
+from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_NOISE, P_REST, P_S
 from .parameters import SimParameters
-from .run import sample_times
+from .run import sample_count, sample_times
 from .summary import DetectorSettings
 
 #: most bodies per block handed to a thread's lanes
 BLOCK = 64
 #: at least this many blocks per thread (small batches: every thread gets work)
 BLOCKS_PER_THREAD = 4
+#: bodies at T > 0 per block handed to a thread (the stochastic path has no lanes)
+THERMAL_BLOCK = 8
 
 
 class Bodies:
-    """Initial states and packed parameters of N bodies, ready for :func:`run_batch`."""
+    """Initial states and packed parameters of N bodies, ready for :func:`run_batch`.
 
-    def __init__(self, y0: np.ndarray, packed: np.ndarray, rtol: np.ndarray, atol: np.ndarray) -> None:
+    ``keys`` (N, 4) name each body's random stream at T > 0 (:func:`.thermal.stream_keys`:
+    seed, stream, replica); default seed 0, stream = the body's index, replica 0. A sweep
+    passes the global point index as the stream, so that a path does not depend on how
+    the points are chunked.
+    """
+
+    def __init__(self, y0: np.ndarray, packed: np.ndarray, rtol: np.ndarray, atol: np.ndarray,
+                 keys: np.ndarray | None = None) -> None:
         self.y0 = np.ascontiguousarray(y0, dtype=float)
         self.packed = np.ascontiguousarray(packed, dtype=float)
         self.rtol = np.ascontiguousarray(rtol, dtype=float)
         self.atol = np.ascontiguousarray(atol, dtype=float)
         n = self.y0.shape[0]
+        if keys is None:
+            keys = np.zeros((n, 4), dtype=np.uint64)
+            keys[:, 2] = np.arange(n)
+        self.keys = np.ascontiguousarray(keys, dtype=np.uint64)
         if self.y0.shape != (n, N_STATE) or self.packed.shape != (n, N_PARAMS) or self.rtol.shape != (n,) \
-                or self.atol.shape != (n,):
+                or self.atol.shape != (n,) or self.keys.shape != (n, 4):
             raise ValueError("Bodies: inconsistent shapes")
 
     def __len__(self) -> int:
         return self.y0.shape[0]
 
+    def subset(self, index: np.ndarray) -> Bodies:
+        """The bodies ``index`` (their random streams kept)."""
+        return Bodies(self.y0[index], self.packed[index], self.rtol[index], self.atol[index], self.keys[index])
+
     @classmethod
-    def from_parameters(cls, params: Sequence[SimParameters]) -> Bodies:
-        """Bodies from validated parameter sets (one per body)."""
+    def from_parameters(cls, params: Sequence[SimParameters], streams: Sequence[int] | None = None,
+                        replicas: Sequence[int] | None = None) -> Bodies:
+        """Bodies from validated parameter sets (one per body); ``streams`` / ``replicas`` name their
+        random streams at T > 0 (default: the index in ``params``, replica 0)."""
         return cls(np.array([initial_state(p) for p in params]).reshape(-1, N_STATE),
                    np.array([pack_parameters(p) for p in params]).reshape(-1, N_PARAMS),
                    np.array([p.rtol for p in params], dtype=float),
-                   np.array([p.atol for p in params], dtype=float))
+                   np.array([p.atol for p in params], dtype=float),
+                   thermal.stream_keys(params, streams, replicas))
 
 
 def cost_order(bodies: Bodies) -> np.ndarray:
@@ -93,8 +114,36 @@ def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     ``max_steps`` caps the steps of one body (status MAX_STEPS past it);
     ``progress(n_done)`` is called from this thread as bodies finish;
     ``lanes`` bodies per thread in lockstep (default :func:`.lanes.lane_count`).
+    Bodies at T > 0 take the stochastic path (:mod:`.thermal`, one body per thread at a time),
+    after the deterministic ones.
     """
-    return run_lanes(bodies, t_end, dt_out, settings, workers, max_steps, progress, lanes)
+    noisy = bodies.packed[:, P_NOISE] != 0.0
+    if not noisy.any():
+        return run_lanes(bodies, t_end, dt_out, settings, workers, max_steps, progress, lanes)
+    quiet, loud = np.flatnonzero(~noisy), np.flatnonzero(noisy)
+    out = np.full((len(bodies), N_SUMMARY), np.nan)
+    out[quiet] = run_lanes(bodies.subset(quiet), t_end, dt_out, settings, workers, max_steps, progress, lanes)
+    g = (settings or DetectorSettings()).as_array()
+    n_samples = sample_count(t_end, dt_out)
+    rows = np.full((loud.size, N_SUMMARY), np.nan)
+    sub = bodies.subset(loud)
+    blocks = [(lo, min(lo + THERMAL_BLOCK, loud.size)) for lo in range(0, loud.size, THERMAL_BLOCK)]
+
+    def work(block: tuple[int, int]) -> int:
+        lo, hi = block
+        thermal.run_block(sub.y0[lo:hi], sub.packed[lo:hi], sub.keys[lo:hi], sub.rtol[lo:hi], sub.atol[lo:hi],
+                          float(t_end), float(dt_out), n_samples, g, max_steps, rows[lo:hi])
+        return hi - lo
+
+    done = quiet.size
+    with ThreadPoolExecutor(max(1, min(workers or default_workers(), len(blocks))),
+                            thread_name_prefix="thermal") as pool:
+        for count in pool.map(work, blocks):
+            done += count
+            if progress is not None:
+                progress(done)
+    out[loud] = rows
+    return out
 
 
 def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,

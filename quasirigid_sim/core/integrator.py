@@ -7,7 +7,12 @@ state between calls, so it serves both ways the project needs:
 * bulk: one :meth:`Integrator.advance` to t_end with output times sampled by
   dense output (the steps are not cut at the samples);
 * incremental: many short advances (the ROS node's ticks), each ending exactly
-  on its target, with d/γ/Σ changed in between without a restart.
+  on its target, with d/γ/Σ (and T) changed in between without a restart.
+
+At T > 0 (``params.thermal_noise``) the same calls take the stochastic path
+(:class:`.thermal.ThermalPath`): fixed steps of at most ``sde_dt`` that land
+exactly on each sample time and on t_end; the random stream restarts at
+:meth:`Integrator.reset` from the parameters' seed.
 
 The solver contract follows ``scipy.integrate``'s OdeSolver: ``t``, ``y``, a
 step size carried between calls, ``nfev``/``nsteps`` counters and a status.
@@ -22,8 +27,9 @@ import numpy as np
 from .dop853 import SolverStatus
 from .equations import apply_moment_bound, initial_state, pack_parameters, rhs
 from .lanes import Lanes
-from .layout import N_STATE, SHAPE
+from .layout import N_STATE, P_NOISE, SHAPE
 from .parameters import SimParameters
+from .thermal import ThermalPath
 from .trajectory import Trajectory
 
 
@@ -49,6 +55,8 @@ class SolverStats:
 
     nsteps: int = 0
     nfev: int = 0
+    #: stochastic steps whose drift the energy check sent to DOP853 (T > 0)
+    fallbacks: int = 0
 
 
 class Integrator:
@@ -61,8 +69,10 @@ class Integrator:
     #: upper bound on steps in one advance, a guard against a stalled solver
     max_steps: int = 1_000_000
 
-    def __init__(self, params: SimParameters) -> None:
+    def __init__(self, params: SimParameters, stream: tuple[int, int] = (0, 0)) -> None:
         self.params = params
+        #: (stream, replica) of the random numbers at T > 0 (.rng: with the seed, they name the path)
+        self.stream = stream
         self.reset()
 
     def reset(self) -> None:
@@ -74,6 +84,8 @@ class Integrator:
         work.atm[:] = self.params.atol
         work.body[0] = 0          # the lane holds this run from now on
         work.h_abs[0] = np.nan    # chosen on the first advance
+        self._lane_counts = (0, 0)   # the lane's nsteps, nfev already in stats
+        self.thermal = ThermalPath(self.params, self.stream)
         self._load_parameters()
         self.stats = SolverStats()
         self.failure: BlowUpError | None = None
@@ -83,18 +95,25 @@ class Integrator:
         """Time of the current state."""
         return float(self._work.t[0])
 
+    @t.setter
+    def t(self, value: float) -> None:
+        self._work.t[0] = value
+
     @property
     def y(self) -> np.ndarray:
         """The current state (the solver's own array: updated in place by every advance)."""
         return self._work.y
 
     def set_parameters(self, params: SimParameters) -> None:
-        """Take d, γ and Σ of ``params`` from the next step on (the state is kept).
+        """Take d, γ, Σ and the temperature of ``params`` from the next step on (the state is kept).
 
-        Everything else (model, body, S, initial state, tolerances) stays as it
-        is until a new Integrator is made: those define the run, not its course.
+        A new temperature of an adiabatic body sets its thermal energy ℰ = C·T at once.
+        Everything else (model, body, S, initial state, tolerances, thermal mode, C, seed,
+        sde_dt) stays as it is until :meth:`reset` or a new Integrator: those define the
+        run, not its course.
         """
-        self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma)
+        self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma,
+                                          temperature=params.temperature)
         self._load_parameters()
 
     def _load_parameters(self) -> None:
@@ -102,6 +121,17 @@ class Integrator:
         work.p[:] = pack_parameters(self.params)
         apply_moment_bound(work.y, work.p)
         rhs(work.y, work.p, work.K[0])   # f(y) of the new parameters: the next step's first stage
+        self.thermal.load(self.params, work.y, work.p)
+
+    @property
+    def packed(self) -> np.ndarray:
+        """The packed parameters the solver uses now (equations.pack_parameters, moment bound set)."""
+        return self._work.p
+
+    @property
+    def temperature(self) -> float:
+        """T now: the bath's, or the adiabatic body's ℰ/C (it heats while it aligns)."""
+        return self.thermal.temperature(self._work.p)
 
     def advance(self, t_end: float, sample_times: np.ndarray | None = None) -> np.ndarray:
         """Integrate to exactly ``t_end``; return the states at ``sample_times``.
@@ -129,10 +159,21 @@ class Integrator:
         """
         if self.failure is not None:
             raise BlowUpError(self.failure.reason, self.failure.t, status=self.failure.status)
+        if self._work.p[P_NOISE] != 0.0:
+            status, done = self.thermal.fill_samples(self, times, samples, start, stop, t_final)
+            if status != SolverStatus.OK:
+                self.failure = BlowUpError(failure_reason(SolverStatus(status), self.y, self.max_steps), self.t,
+                                           samples[start:done, :N_STATE], SolverStatus(status))
+                raise self.failure
+            return done
         # the last chunk runs to t_final; an earlier one stops after the step that fills sample stop - 1
         i_stop = times.size + 1 if stop >= times.size else stop
-        status, i_done, self.stats.nsteps, self.stats.nfev = self._lanes.advance_single(
+        status, i_done, nsteps, nfev = self._lanes.advance_single(
             float(t_final), times, samples, start, i_stop, self.max_steps)
+        # the lane counts its steps since reset; the thermal path adds its own to stats
+        self.stats.nsteps += int(nsteps) - self._lane_counts[0]
+        self.stats.nfev += int(nfev) - self._lane_counts[1]
+        self._lane_counts = (int(nsteps), int(nfev))
         if status != SolverStatus.OK:
             reason = SolverStatus(status)
             self.failure = BlowUpError(failure_reason(reason, self.y, self.max_steps), self.t,
@@ -142,7 +183,8 @@ class Integrator:
 
     def current(self) -> Trajectory:
         """The state now as a one-sample trajectory (for publishing it)."""
-        return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._work.p.copy())
+        return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._work.p.copy(),
+                          sampled_temperature=np.array([self.temperature]))
 
 
 #: what an advance without sample times passes and returns (empty: nothing is ever written to them)

@@ -198,22 +198,16 @@ def _observe_points(tag, o, lane, ts, n, states, p, s_norm, g, cos_relaxed):  # 
 
 
 @kernel
-def _load_lane(w, lane, b, y0, P, rtol, atol):  # pragma: no cover - compiled
-    """Lane ``lane`` takes body b: its state (moment bound set), parameters, tolerances, a fresh observer."""
+def load_state(w, lane, y, p, rtol, atol):  # pragma: no cover - compiled
+    """Lane ``lane`` takes the state y[:N_STATE] and parameters p as they are, at t = 0 with fresh counters."""
     S = len(w.tag)
-    w.y1[:] = y0[b]
-    w.p1[:] = P[b]
-    apply_moment_bound(w.y1, w.p1)
     for k in range(N_STATE):
-        w.y[k * S + lane] = w.y1[k]
-        w.rtm[k * S + lane] = rtol[b]
-        w.atm[k * S + lane] = atol[b]
+        w.y[k * S + lane] = y[k]
+        w.rtm[k * S + lane] = rtol
+        w.atm[k * S + lane] = atol
     for k in range(N_PARAMS):
-        w.p[k * S + lane] = w.p1[k]
+        w.p[k * S + lane] = p[k]
     w.s_norm[lane] = angular_momentum_norm(w.p, S, lane)
-    init_observer(w.o1)
-    for k in range(N_OBSERVER):
-        w.o[k * S + lane] = w.o1[k]
     w.t[lane] = 0.0
     w.h[lane] = 0.0
     w.h_abs[lane] = np.nan
@@ -223,6 +217,19 @@ def _load_lane(w, lane, b, y0, P, rtol, atol):  # pragma: no cover - compiled
     w.i_sample[lane] = 0
     w.steps_base[lane] = 0
     w.rejected[lane] = 0
+
+
+@kernel
+def _load_lane(w, lane, b, y0, P, rtol, atol):  # pragma: no cover - compiled
+    """Lane ``lane`` takes body b: its state (moment bound set), parameters, tolerances, a fresh observer."""
+    S = len(w.tag)
+    w.y1[:] = y0[b]
+    w.p1[:] = P[b]
+    apply_moment_bound(w.y1, w.p1)
+    load_state(w, lane, w.y1, w.p1, rtol[b], atol[b])
+    init_observer(w.o1)
+    for k in range(N_OBSERVER):
+        w.o[k * S + lane] = w.o1[k]
     w.body[lane] = b
 
 
