@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -66,7 +67,10 @@ def test_grid_dataset_follows_the_contract_and_matches_single_runs(tmp_path):
     assert ds["M_final"].dims == ("d", "gamma", "axis")
     meanings = ds["verdict"].attrs["flag_meanings"].split()
     assert meanings[:2] == ["flipping", "relaxed"] and list(ds["verdict"].attrs["flag_values"]) == [0, 1, 2, 3, 4, 5, 6]
-    assert ds.attrs["quasirigid_sim_version"] and "case_e" in ds.attrs["spec"]
+    assert ds.attrs["quasirigid_sim_version"]
+    stored = json.loads(ds.attrs["spec"])   # the resolved spec: the preset read in, no name or path left
+    assert "preset" not in stored["base"] and stored["base"]["sigma"] == 0.1 and stored["base"]["t_end"] == 90.0
+    assert parse_spec(stored).parameters(5).as_mapping() == parse_spec(GRID).parameters(5).as_mapping()
     assert (ds["completed"] == 1).all() and (ds["status"] == 0).all()
     # one point against a single run with the same parameters
     params = SimParameters(d=0.3, gamma=0.5)

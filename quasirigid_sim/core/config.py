@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -43,25 +44,78 @@ class ConfigError(ParameterError):
     """A parameter file cannot be read or has the wrong shape."""
 
 
+#: largest YAML file read (parameter files and sweep specs are a few kB; a spec listing 10⁵ values ~1 MB)
+MAX_YAML_BYTES = 16 << 20
+#: deepest nesting of mappings and lists accepted (parameter files and specs need 4)
+MAX_YAML_DEPTH = 32
+
+
+def _check_nodes(root: yaml.Node | None) -> str | None:
+    """What is wrong with a composed document (a duplicate key, too deep), or None.
+
+    Each node is visited once, so alias bombs cost their size in nodes, not their expansion.
+    """
+    seen: set[int] = set()
+    stack: list[tuple[yaml.Node, str, int]] = [(root, "", 0)] if root is not None else []
+    while stack:
+        node, where, depth = stack.pop()
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        if depth > MAX_YAML_DEPTH:
+            return f"at most {MAX_YAML_DEPTH} levels of nesting (line {node.start_mark.line + 1})"
+        if isinstance(node, yaml.MappingNode):
+            lines: dict[str, int] = {}
+            for key, value in node.value:
+                name = str(key.value) if isinstance(key, yaml.ScalarNode) else "?"
+                path = f"{where}.{name}" if where else name
+                if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                    if name in lines:
+                        return (f"each key once: '{path}' twice (line {lines[name]} and line "
+                                f"{key.start_mark.line + 1})")
+                    lines[name] = key.start_mark.line + 1
+                stack.append((value, path, depth + 1))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((item, f"{where}[{k}]", depth + 1) for k, item in enumerate(node.value))
+    return None
+
+
 def read_yaml(path: str | Path, name: str = "config") -> Any:
     """The YAML document of a file, by ROS's number rules (parameter files and sweep specs).
 
-    A file that cannot be read, is not UTF-8 or is not valid YAML raises
-    :class:`ConfigError` naming ``name``, the path and what was wrong (with the line).
+    A file that cannot be read, is not a regular file of at most MAX_YAML_BYTES,
+    is not UTF-8, is not valid YAML, repeats a key of a mapping or nests deeper than
+    MAX_YAML_DEPTH raises :class:`ConfigError` naming ``name``, the path and what
+    was wrong (with the line).
     """
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        if not stat.S_ISREG(os.stat(path).st_mode):   # /dev/zero, a FIFO: never read them whole
+            raise ConfigError(name, str(path), "a regular YAML file (not a device, pipe or directory)")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_YAML_BYTES + 1)
+        text = data.decode("utf-8")
     except OSError as err:
         raise ConfigError(name, str(path), f"a readable YAML file ({err.strerror})") from None
     except UnicodeDecodeError:
         raise ConfigError(name, str(path), "a UTF-8 text file") from None
+    if len(data) > MAX_YAML_BYTES:
+        raise ConfigError(name, str(path), f"a YAML file of at most {MAX_YAML_BYTES >> 20} MiB")
+    loader = RosYamlLoader(text)
     try:
-        return load_yaml(text)
+        node = loader.get_single_node()
+        problem = _check_nodes(node)
+        if problem:
+            raise ConfigError(name, str(path), f"valid YAML with {problem}")
+        return loader.construct_document(node) if node is not None else None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
         problem = getattr(err, "problem", None) or "syntax error"
         raise ConfigError(name, str(path), f"valid YAML: {problem}{where}") from None
+    except RecursionError:   # the parser recurses once per level: 5000 nested lists
+        raise ConfigError(name, str(path), f"valid YAML with at most {MAX_YAML_DEPTH} levels of nesting") from None
+    finally:
+        loader.dispose()
 
 
 def read_parameter_file(path: str | Path) -> dict[str, Any]:

@@ -27,26 +27,41 @@ from typing import Any
 
 import numpy as np
 
-from ..core.config import ConfigError, preset_path, read_parameter_file, read_yaml, split_parameters
+from ..core.config import NODE_KEYS, ConfigError, preset_dir, read_parameter_file, read_yaml, split_parameters
 from ..core.parameters import (
+    S_NORM_RANGE,
     ParameterError,
     SimParameters,
     box_sides_of_moments,
     finite_number,
+    number_text,
+    range_text,
     rest_moments_of_box,
 )
 from ..core.run import DEFAULT_DT_OUT, DEFAULT_T_END, sample_count
 from ..core.summary import DetectorSettings
+from .limits import limit_text, max_points
 
 PER_AXIS = ("d", "gamma", "sigma", "rest_moments", "box_sides")
 SCALARS = ("d", "gamma", "sigma", "mass", "rtol", "atol", "angular_momentum_norm", "tilt")
 AXIS_NAMES = SCALARS + tuple(f"{k}{i}" for k in PER_AXIS for i in (1, 2, 3))
 DESIGNS = ("lhs", "random")
-#: thresholds a spec may set (degrees are converted), with DetectorSettings' names
-THRESHOLDS = ("flip_threshold", "relaxed_angle_deg", "hold_time", "fit_max", "fit_min",
-              "fit_min_samples", "fit_min_efolds")
+#: thresholds a spec may set (degrees are converted; the others are DetectorSettings' names) and their
+#: ranges: (low, high, low included, high included)
+THRESHOLD_RANGES = {
+    "flip_threshold": (0.0, 1.0, False, False),        # |Ŝ·e₂| hysteresis level: a fraction
+    "relaxed_angle_deg": (0.0, 90.0, False, True),     # angle of e₁ from Ŝ
+    "hold_time": (0.0, math.inf, False, False),
+    "fit_max": (0.0, math.inf, False, False),
+    "fit_min": (0.0, math.inf, False, False),          # and ≤ fit_max
+    "fit_min_samples": (1, math.inf, True, False),     # an integer
+    "fit_min_efolds": (0.0, math.inf, True, False),
+}
+THRESHOLDS = tuple(THRESHOLD_RANGES)
 TOP_KEYS = ("base", "axes", "samples", "thresholds", "chunk")
 DEFAULT_CHUNK = 256
+#: most samples per run: the sample times are dt_out·i with i exact in a double
+MAX_SAMPLES = 2**53
 
 
 class SpecError(ValueError):
@@ -83,6 +98,8 @@ def _axis_values(name: str, value: Any) -> np.ndarray:
         if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
             start, stop = _number(key, args[0]), _number(key, args[1])
             count = _integer(f"{key}.{kind}", args[2], 1, "[start, stop, count] with an integer count ≥ 1")
+            if count > max_points():
+                raise SpecError("axes", limit_text(), count)
             return (np.linspace if kind == "linspace" else np.logspace)(start, stop, count)
     raise SpecError(key, "a list of numbers, or {linspace: [start, stop, count]} or "
                     "{logspace: [start_exponent, stop_exponent, count]}", value)
@@ -101,6 +118,8 @@ class SweepSpec:
     design: np.ndarray | None
     design_names: tuple[str, ...]
     chunk: int
+    #: the resolved spec: the base with its preset or file read in (no path left), the rest as given;
+    #: parse_spec(source) is this spec again, anywhere
     source: dict[str, Any]
 
     @property
@@ -151,6 +170,8 @@ def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
             triples[name[:-1]][int(name[-1]) - 1] = value
             changed.add(name[:-1])
         elif name == "angular_momentum_norm":
+            if not S_NORM_RANGE[0] <= value <= S_NORM_RANGE[1]:
+                raise ParameterError(name, value, f"in {range_text(*S_NORM_RANGE)} (|S|)")
             s = base.angular_momentum
             values["angular_momentum"] = (s / np.linalg.norm(s) * value).tolist()
         elif name == "tilt":
@@ -170,29 +191,75 @@ def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
     return SimParameters.from_mapping(values)
 
 
-def _base(raw: Any) -> tuple[dict[str, Any], float, float]:
+def _base_file(raw: dict[str, Any], folder: Path | None) -> dict[str, Any]:
+    """The parameters of the base's preset or file (node-only keys dropped), or {} for neither."""
+    if "preset" in raw and "file" in raw:
+        raise SpecError("base", "either preset or file, not both")
+    kind = "preset" if "preset" in raw else "file"
+    if "preset" in raw:
+        name = raw.pop("preset")
+        names = sorted(p.stem for p in preset_dir().glob("*.yaml"))
+        if not isinstance(name, str) or name not in names:
+            raise SpecError("base.preset", "one of " + ", ".join(names) + " (a parameter file goes in base.file)",
+                            name)
+        path = preset_dir() / f"{name}.yaml"
+    elif "file" in raw:
+        given = raw.pop("file")
+        if not isinstance(given, str) or not given:
+            raise SpecError("base.file", "the path of a ROS 2 parameter file (relative: to the spec's folder)",
+                            given)
+        path = Path(given) if folder is None or Path(given).is_absolute() else folder / given
+    else:
+        return {}
+    try:
+        values = read_parameter_file(path)
+    except ConfigError as err:
+        raise SpecError(f"base.{kind}", err.allowed, str(path)) from None
+    return {k: v for k, v in values.items() if k not in NODE_KEYS}   # a node's file: its node keys do not apply
+
+
+def _base(raw: Any, folder: Path | None) -> tuple[dict[str, Any], float, float]:
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
         raise SpecError("base", "a mapping {preset: NAME | file: PATH, t_end, dt_out, <parameter>: value}", raw)
     raw = dict(raw)
-    values: dict[str, Any] = {}
-    if "preset" in raw and "file" in raw:
-        raise SpecError("base", "either preset or file, not both")
-    source = raw.pop("preset", None) or raw.pop("file", None)
-    if source is not None:
-        try:
-            values = read_parameter_file(preset_path(str(source)))
-        except ConfigError as err:
-            raise SpecError("base.preset" if "/" not in str(source) else "base.file", err.allowed, source) from None
+    for key in raw:
+        if key in NODE_KEYS:
+            raise SpecError(f"base.{key}", "a model or run key (" + ", ".join(NODE_KEYS) + " are the node's only)",
+                            raw[key])
+    for a, b in (("d", "d_axes"), ("gamma", "gamma_axes"), ("sigma", "sigma_axes"), ("rest_moments", "box_sides")):
+        if a in raw and b in raw:
+            raise SpecError(f"base.{b}", f"not together with base.{a} (both set {a})", raw[b])
+    values = _base_file(raw, folder)
+    for key in raw:   # the spec's value beats the file's other form of the same parameter, as a CLI flag does
+        other = {"d": "d_axes", "gamma": "gamma_axes", "sigma": "sigma_axes", "rest_moments": "box_sides",
+                 "box_sides": "rest_moments"}.get(key)
+        values.pop(other, None)
     values.update(raw)
     t_end = _number("base.t_end", values.pop("t_end", DEFAULT_T_END))
     dt_out = _number("base.dt_out", values.pop("dt_out", DEFAULT_DT_OUT))
     try:
-        sample_count(t_end, dt_out)
+        n = sample_count(t_end, dt_out)
     except ParameterError as err:
         raise SpecError(f"base.{err.name}", err.allowed, err.value) from None
+    if n > MAX_SAMPLES:
+        key = "base.dt_out" if "dt_out" in raw else "base.t_end"
+        raise SpecError(key, f"t_end / dt_out ≤ 2^53 = {MAX_SAMPLES:.3g} (the sample times are dt_out·i with i "
+                        "exact in a double)", t_end if key == "base.t_end" else dt_out)
     return values, t_end, dt_out
+
+
+def _threshold(key: str, value: Any) -> float:
+    low, high, low_in, high_in = THRESHOLD_RANGES[key]
+    allowed = (("[" if low_in else "(") + f"{number_text(low)}, "
+               + ("∞" if high == math.inf else number_text(high)) + ("]" if high_in else ")"))
+    if key == "fit_min_samples":
+        _integer(f"thresholds.{key}", value, 1)
+    x = _number(f"thresholds.{key}", value)
+    if not ((low <= x if low_in else low < x) and (x <= high if high_in else x < high)):
+        raise SpecError(f"thresholds.{key}", "a number in " + allowed, value)
+    return x
 
 
 def _settings(raw: Any) -> DetectorSettings:
@@ -204,16 +271,35 @@ def _settings(raw: Any) -> DetectorSettings:
     for key, value in raw.items():
         if key not in THRESHOLDS:
             raise SpecError(f"thresholds.{key}", "one of " + ", ".join(THRESHOLDS))
-        x = _number(f"thresholds.{key}", value)
-        if x <= 0 and key != "fit_min_efolds":
-            raise SpecError(f"thresholds.{key}", "a number > 0", value)
+        x = _threshold(key, value)
         if key == "relaxed_angle_deg":
             kwargs["relaxed_angle"] = math.radians(x)
-        elif key == "fit_min_samples":
-            kwargs[key] = _integer(f"thresholds.{key}", value, 1)
         else:
-            kwargs[key] = x
-    return DetectorSettings(**kwargs)
+            kwargs[key] = int(x) if key == "fit_min_samples" else x
+    settings = DetectorSettings(**kwargs)
+    if settings.fit_min > settings.fit_max:
+        raise SpecError("thresholds.fit_min", f"≤ fit_max = {settings.fit_max:g}", settings.fit_min)
+    return settings
+
+
+#: swept names that set the same parameter: a per-axis parameter and its components, the moments and the box
+def _sets(name: str) -> set[str]:
+    if name in ("d", "gamma", "sigma"):
+        return {f"{name}{i}" for i in (1, 2, 3)}
+    if name[:-1] in ("rest_moments", "box_sides"):
+        return {"moments"}   # the box's sides set the moments: one or the other, never both
+    return {name}
+
+
+def _check_overlaps(names: list[str], key: str) -> None:
+    """Refuse two swept names that set the same value (the later one would win, by its order)."""
+    for k, name in enumerate(names):
+        for earlier in names[:k]:
+            same_kind = name[:-1] == earlier[:-1] and name[-1] in "123" and earlier[-1] in "123"
+            if _sets(name) & _sets(earlier) and not same_kind:
+                raise SpecError(f"{key}.{name}", f"not together with {key}.{earlier} (both set "
+                                + ("the rest moments" if _sets(name) == {"moments"} else
+                                   ", ".join(sorted(_sets(name) & _sets(earlier)))) + ")")
 
 
 def _check_axis_name(key: str, name: Any) -> str:
@@ -222,14 +308,18 @@ def _check_axis_name(key: str, name: Any) -> str:
     return name
 
 
-def parse_spec(raw: Any) -> SweepSpec:
-    """Validate a spec mapping (as loaded from YAML); raises :class:`SpecError`."""
+def parse_spec(raw: Any, folder: str | Path | None = None) -> SweepSpec:
+    """Validate a spec mapping (as loaded from YAML); raises :class:`SpecError`.
+
+    A relative ``base.file`` is read from ``folder`` (the spec file's folder; the
+    working directory if None).
+    """
     if not isinstance(raw, Mapping):
         raise SpecError("spec", "a mapping with keys " + ", ".join(TOP_KEYS))
     for key in raw:
         if key not in TOP_KEYS:
             raise SpecError(str(key), "a top-level key: " + ", ".join(TOP_KEYS))
-    base_values, t_end, dt_out = _base(raw.get("base"))
+    base_values, t_end, dt_out = _base(raw.get("base"), None if folder is None else Path(folder))
     try:
         base = split_parameters(base_values)[0]
     except ParameterError as err:
@@ -246,14 +336,19 @@ def parse_spec(raw: Any) -> SweepSpec:
     if has_axes:
         if not isinstance(raw["axes"], Mapping) or not raw["axes"]:
             raise SpecError("axes", "a mapping {parameter: values}", raw["axes"])
+        _check_overlaps([_check_axis_name(f"axes.{name}", name) for name in raw["axes"]], "axes")
         for name, value in raw["axes"].items():
-            axes[_check_axis_name(f"axes.{name}", name)] = _axis_values(name, value)
+            axes[name] = _axis_values(name, value)
+        size = math.prod(v.size for v in axes.values())
+        if size > max_points():
+            raise SpecError("axes", limit_text(), " × ".join(str(v.size) for v in axes.values()))
         for name, values in axes.items():   # each value on its own, over the base
             for v in values:
                 _validate_point(base_values, base, {name: float(v)}, f"axes.{name}")
     else:
         design, names = _design(raw["samples"], base_values, base)
-    return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, dict(raw))
+    source = {**dict(raw), "base": {**base_values, "t_end": t_end, "dt_out": dt_out}}
+    return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, source)
 
 
 def _validate_point(base_values: Mapping[str, Any], base: SimParameters, swept: Mapping[str, float],
@@ -261,6 +356,8 @@ def _validate_point(base_values: Mapping[str, Any], base: SimParameters, swept: 
     try:
         point_parameters(base_values, base, swept)
     except ParameterError as err:
+        if err.name in swept and key == "samples.ranges":   # a corner of the box: name the range at fault
+            key = f"{key}.{err.name}"
         raise SpecError(key, f"values for which {err.name} is {err.allowed}", list(swept.values())) from None
 
 
@@ -271,14 +368,17 @@ def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tu
         if key not in ("n", "seed", "design", "ranges"):
             raise SpecError(f"samples.{key}", "one of n, seed, design, ranges")
     n = _integer("samples.n", raw.get("n"), 1)
+    ranges = raw.get("ranges")
+    if n > max_points(len(ranges) if isinstance(ranges, Mapping) else 1):
+        raise SpecError("samples.n", limit_text(len(ranges) if isinstance(ranges, Mapping) else 1), n)
     seed = _integer("samples.seed", raw.get("seed", 0), 0)
     kind = raw.get("design", "lhs")
     if kind not in DESIGNS:
         raise SpecError("samples.design", " | ".join(DESIGNS), kind)
-    ranges = raw.get("ranges")
     if not isinstance(ranges, Mapping) or not ranges:
         raise SpecError("samples.ranges", "a mapping {parameter: [low, high]}", ranges)
     names = tuple(_check_axis_name(f"samples.ranges.{k}", k) for k in ranges)
+    _check_overlaps(list(names), "samples.ranges")
     bounds = []
     for name in names:
         pair = ranges[name]
@@ -307,4 +407,4 @@ def load_spec(path: str | Path) -> SweepSpec:
         raw = read_yaml(path, "spec")
     except ConfigError as err:
         raise SpecError("spec", err.allowed, str(path)) from None
-    return parse_spec(raw)
+    return parse_spec(raw, Path(path).parent)
