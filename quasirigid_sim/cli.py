@@ -310,22 +310,34 @@ def _add_sweep(sub: Any) -> None:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``quasirigid-sim sweep``."""
-    from .sweep import load_spec, run_sweep
+    from .core.batch import default_workers
+    from .sweep import SweepInterrupted, SweepStopped, load_spec, run_sweep
 
     spec = load_spec(args.spec)
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("workers", args.workers, "an integer ≥ 1")
+    cores = default_workers()
+    if args.workers is not None and not 1 <= args.workers <= cores:
+        raise ParameterError("workers", args.workers, f"an integer in [1, {cores}]: a LocalCluster runs on this "
+                             "machine's cores (for more, start a cluster and pass --scheduler)")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise ParameterError("scheduler", args.scheduler, "the address of a running Dask scheduler, tcp://HOST:PORT")
     if args.workers and args.scheduler:
         raise ParameterError("scheduler", args.scheduler, "not together with --workers")
     out = Path(args.out)
-    if out.exists() and not args.resume:
-        raise ParameterError("out", args.out, "a path that does not exist yet (or --resume to continue it)")
     if not out.parent.is_dir():
         raise ParameterError("out", args.out, "a path in an existing directory")
-    figures = run_sweep(spec, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler,
-                        progress=False if args.no_progress else None)
+    try:
+        figures = run_sweep(spec, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler,
+                            progress=False if args.no_progress else None)
+    except SweepInterrupted as stop:
+        print(f"quasirigid-sim: {stop}", file=sys.stderr)
+        return 130
+    except SweepStopped as stop:
+        print(f"quasirigid-sim: error: {stop}", file=sys.stderr)
+        return 2
     if figures["partial_writes_removed"]:
         print(f"removed {figures['partial_writes_removed']} half-written keys the crashed run left in {out}")
+    if figures["coordinates_repaired"]:
+        print(f"rewrote {figures['coordinates_repaired']} damaged coordinates of {out}")
     print(f"wrote {out}: {figures['points']} points, {figures['chunks_run']} chunks run "
           f"in {figures['seconds']:.1f} s")
     return 0

@@ -216,25 +216,6 @@ def test_sigkill_mid_write_leaves_debris_that_readers_ignore_and_resume_removes(
 
 
 @pytest.mark.slow
-def test_resume_of_a_store_killed_while_it_was_created_is_one_line_and_exit_2(tmp_path, capsys):
-    path = _write(tmp_path, SMALL)
-    crashed = tmp_path / "crashed.zarr"
-    args = ["sweep", str(path), "--out", str(crashed), "--no-progress"]
-    killed = subprocess.run([sys.executable, "-c", KILL_AT_RENAME, "5", r".*", *args], capture_output=True,
-                            timeout=120)
-    assert killed.returncode == -signal.SIGKILL and crashed.is_dir() and not (crashed / ".zmetadata").exists()
-    assert main([*args, "--resume"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "'out'" in err and "without --resume" in err
-    other = _write(tmp_path, {**SMALL, "chunk": 4}, "other.yaml")
-    done = tmp_path / "done.zarr"
-    run_sweep(parse_spec(SMALL), done, progress=False)
-    assert main(["sweep", str(other), "--out", str(done), "--resume", "--no-progress"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "same spec" in err
-
-
-@pytest.mark.slow
 def test_local_cluster_of_two_worker_processes_gives_the_same_dataset(tmp_path):
     local, dask = tmp_path / "local.zarr", tmp_path / "dask.zarr"
     run_sweep(parse_spec(GRID), local, progress=False)

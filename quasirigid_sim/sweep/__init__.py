@@ -3,7 +3,8 @@
 Imports the core only; the CLI (``quasirigid-sim sweep`` / ``sweep-plot``) ties it in.
 """
 
-from .runner import run_points, run_sweep, template
+from .runner import SweepInterrupted, SweepStopped, run_bodies, run_sweep, template
 from .spec import SpecError, SweepSpec, load_spec, parse_spec
 
-__all__ = ["SpecError", "SweepSpec", "load_spec", "parse_spec", "run_points", "run_sweep", "template"]
+__all__ = ["SpecError", "SweepInterrupted", "SweepSpec", "SweepStopped", "load_spec", "parse_spec", "run_bodies",
+           "run_sweep", "template"]
