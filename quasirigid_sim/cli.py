@@ -350,7 +350,9 @@ def _add_sweep_plot(sub: Any) -> None:
     splot.add_argument("store", metavar="RESULTS.zarr")
     splot.add_argument("--x", required=True, help="grid axis on the x axis (e.g. d)")
     splot.add_argument("--y", required=True, help="grid axis on the y axis (e.g. gamma)")
-    splot.add_argument("--out", required=True, metavar="PNG")
+    splot.add_argument("--out", required=True, metavar="PNG",
+                       help="image to write (.png, .pdf, .svg, …: matplotlib's formats)")
+    splot.add_argument("--overwrite", action="store_true", help="replace an existing image (default: refuse it)")
     splot.set_defaults(func=cmd_sweep_plot)
 
 
@@ -360,7 +362,7 @@ def cmd_sweep_plot(args: argparse.Namespace) -> int:
 
     if not Path(args.store).is_dir():
         raise ParameterError("store", args.store, "an existing sweep store (RESULTS.zarr)")
-    print(f"wrote {plot_sweep(Path(args.store), args.x, args.y, Path(args.out))}")
+    print(f"wrote {plot_sweep(Path(args.store), args.x, args.y, Path(args.out), overwrite=args.overwrite)}")
     return 0
 
 

@@ -3,7 +3,9 @@ exit 2, and create nothing; sweep-plot checks its store and its output before it
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -176,3 +178,93 @@ def test_a_valid_spec_still_runs(tmp_path):
     out = tmp_path / "ok.zarr"
     run_sweep(parse_spec(SMALL), out, progress=False)
     assert out.is_dir()
+
+
+# --- item 7: sweep-plot --------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def grid_store(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("plot") / "grid.zarr"
+    run_sweep(parse_spec(SMALL), out, progress=False)
+    return out
+
+
+def _edit_metadata(store: Path, edit) -> None:
+    """Change a copy's consolidated metadata and its root .zattrs alike."""
+    path = store / ".zmetadata"
+    meta = json.loads(path.read_text())
+    edit(meta["metadata"])
+    path.write_text(json.dumps(meta))
+    (store / ".zattrs").write_text(json.dumps(meta["metadata"][".zattrs"]))
+
+
+def _without_variable(store: Path) -> None:
+    _edit_metadata(store, lambda m: [m.pop(k) for k in list(m) if k.startswith("tail_rate/")])
+    shutil.rmtree(store / "tail_rate")
+
+
+def _no_points(store: Path) -> None:
+    """The store as created: no chunk of any variable (the coordinates kept)."""
+    for folder in store.iterdir():
+        if folder.is_dir() and folder.name not in ("d", "gamma", "axis"):
+            for chunk in folder.iterdir():
+                if chunk.name[0].isdigit():
+                    chunk.unlink()
+
+
+@pytest.mark.parametrize("change, args, fragment", [
+    (None, ["--x", "d", "--y", "d"], "'y'"),
+    (None, ["--x", "axis", "--y", "gamma"], "'x'"),
+    (None, ["--x", "gamma", "--y", "axis"], "'y'"),
+    (_without_variable, ["--x", "d", "--y", "gamma"], "tail_rate"),
+    (lambda s: _edit_metadata(s, lambda m: m[".zattrs"].pop("spec")), ["--x", "d", "--y", "gamma"], "'spec'"),
+    (lambda s: _edit_metadata(s, lambda m: m[".zattrs"].update(spec="{broken")), ["--x", "d", "--y", "gamma"],
+     "'spec'"),
+    (lambda s: _edit_metadata(s, lambda m: m[".zattrs"].update(spec='{"axes": 3}')), ["--x", "d", "--y", "gamma"],
+     "'spec'"),
+    (_no_points, ["--x", "d", "--y", "gamma"], "no computed points"),
+])
+def test_sweep_plot_of_a_bad_store_or_axes_is_one_line(tmp_path, capsys, grid_store, change, args, fragment):
+    store = tmp_path / "copy.zarr"
+    shutil.copytree(grid_store, store)
+    if change is not None:
+        change(store)
+    png = tmp_path / "map.png"
+    _one_line_exit_2(capsys, ["sweep-plot", str(store), *args, "--out", str(png)], fragment)
+    assert not png.exists()
+
+
+def test_sweep_plot_of_an_empty_directory_or_a_random_design_is_one_line(tmp_path, capsys):
+    empty = tmp_path / "empty.zarr"
+    empty.mkdir()
+    _one_line_exit_2(capsys, ["sweep-plot", str(empty), "--x", "d", "--y", "gamma", "--out",
+                              str(tmp_path / "a.png")], "'store'")
+    design = tmp_path / "design.zarr"
+    run_sweep(parse_spec({"base": {"t_end": 5.0}, "samples": {"n": 3, "ranges": {"d": [0, 0.2]}}}), design,
+              progress=False)
+    _one_line_exit_2(capsys, ["sweep-plot", str(design), "--x", "sample", "--y", "d", "--out",
+                              str(tmp_path / "a.png")], "'y'")
+
+
+@pytest.mark.parametrize("make_out, fragment", [
+    (lambda t: (t / "dir.png").mkdir() or t / "dir.png", "not a directory"),
+    (lambda t: t / "map.xyz", "png"),
+    (lambda t: t / "map", "png"),
+    (lambda t: (t / "file").write_text("x") and t / "file" / "map.png", "existing directory"),
+    (lambda t: t / "missing" / "map.png", "existing directory"),
+    (lambda t: Path("/proc/map.png"), "writable"),
+])
+def test_sweep_plot_checks_its_output_before_plotting(tmp_path, capsys, grid_store, make_out, fragment):
+    out = make_out(tmp_path)
+    _one_line_exit_2(capsys, ["sweep-plot", str(grid_store), "--x", "d", "--y", "gamma", "--out", str(out)],
+                     fragment)
+
+
+def test_sweep_plot_refuses_to_overwrite_an_image_without_overwrite(tmp_path, capsys, grid_store):
+    png = tmp_path / "map.png"
+    png.write_bytes(b"mine")
+    argv = ["sweep-plot", str(grid_store), "--x", "d", "--y", "gamma", "--out", str(png)]
+    _one_line_exit_2(capsys, argv, "--overwrite")
+    assert png.read_bytes() == b"mine"
+    assert main([*argv, "--overwrite"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

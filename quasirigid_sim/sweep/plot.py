@@ -8,8 +8,13 @@ from typing import Any
 import numpy as np
 
 from ..core.analysis import linear_tail_rate
+from ..core.outputs import check_output
+from ..core.parameters import ParameterError
 from ..core.summary import TailFit, Verdict
-from .spec import SpecError, parse_spec
+from .spec import SpecError, SweepSpec, parse_spec
+
+#: the variables the maps read
+PLOTTED = ("relaxation_time", "tail_rate", "verdict", "last_flip_time", "tail_fit", "completed")
 
 VERDICT_MARKERS = {Verdict.FLIPPING: ("X", "tab:red"), Verdict.RELAXED: ("o", "tab:green"),
                    Verdict.PRECESSING: ("s", "tab:orange"), Verdict.INTERMEDIATE: ("^", "tab:purple"),
@@ -17,27 +22,76 @@ VERDICT_MARKERS = {Verdict.FLIPPING: ("X", "tab:red"), Verdict.RELAXED: ("o", "t
                    Verdict.UNFINISHED: ("d", "grey")}
 
 
-def theory_rates(ds: Any) -> np.ndarray:
-    """The linear theory's tail rate at every point of a sweep Dataset (flattened, C order)."""
+def stored_spec(ds: Any, store: Path | str = "") -> SweepSpec:
+    """The spec a sweep Dataset was run from (its ``spec`` attribute), or ParameterError naming 'store'."""
     import json
 
-    spec = parse_spec(json.loads(ds.attrs["spec"]))
+    try:
+        return parse_spec(json.loads(ds.attrs["spec"]))
+    except (KeyError, TypeError, ValueError) as err:   # missing, not JSON, or not a spec (SpecError)
+        raise ParameterError("store", str(store), f"a sweep store with its 'spec' attribute ({type(err).__name__}: "
+                             f"{str(err)[:120]})") from None
+
+
+def theory_rates(ds: Any, spec: SweepSpec | None = None) -> np.ndarray:
+    """The linear theory's tail rate at every point of a sweep Dataset (flattened, C order)."""
+    spec = spec or stored_spec(ds)
     return np.array([linear_tail_rate(spec.parameters(i)) for i in range(spec.size)])
 
 
-def plot_sweep(store: Path, x: str, y: str, out: Path) -> Path:
-    """Two maps over (x, y) with the verdict of each point marked, and fitted vs theory rates."""
+def output_formats() -> list[str]:
+    """Image formats matplotlib can write (the extension of --out)."""
+    from matplotlib.figure import Figure
+
+    return sorted(Figure().canvas.get_supported_filetypes())
+
+
+def check_plot_output(out: Path, overwrite: bool) -> Path:
+    """``out`` if an image can be written there (new, or ``overwrite``), else ParameterError naming 'out'."""
+    out = check_output("out", out, overwrite)
+    formats = output_formats()
+    if out.suffix[1:].lower() not in formats:
+        raise ParameterError("out", str(out), "an image path ending in ." + ", .".join(formats))
+    return out
+
+
+def open_sweep(store: Path, x: str, y: str) -> tuple[Any, SweepSpec]:
+    """The Dataset of a sweep store (loaded) and its spec, checked for a map over (x, y)."""
+    import xarray as xr
+
+    try:
+        ds = xr.open_zarr(store).load()
+    except Exception as err:   # not a Zarr store, or a damaged one: zarr and xarray raise many kinds
+        raise ParameterError("store", str(store), f"a sweep store xarray can read ({type(err).__name__})") from None
+    missing = [name for name in PLOTTED if name not in ds]
+    if missing:
+        raise ParameterError("store", str(store), "a sweep store with the variables " + ", ".join(PLOTTED)
+                             + " (missing: " + ", ".join(missing) + ")")
+    spec = stored_spec(ds, store)
+    grid = [d for d in ds.dims if d != "axis"]
+    for name, key in ((x, "x"), (y, "y")):
+        if name not in grid:
+            raise SpecError(key, "a grid dimension of the sweep: " + ", ".join(grid), name)
+    if x == y:
+        raise SpecError("y", f"a grid dimension other than --x {x}: " + ", ".join(d for d in grid if d != x), y)
+    if not int(ds["completed"].sum()):
+        raise ParameterError("store", str(store), f"a store with computed points (no computed points: 0 of "
+                             f"{spec.size} completed; run the sweep, or --resume it)")
+    return ds, spec
+
+
+def plot_sweep(store: Path, x: str, y: str, out: Path, overwrite: bool = False) -> Path:
+    """Two maps over (x, y) with the verdict of each point marked, and fitted vs theory rates.
+
+    The output path is checked first, then the store (ParameterError / SpecError, nothing drawn).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import xarray as xr
 
-    ds = xr.open_zarr(store).load()
-    for name, key in ((x, "x"), (y, "y")):
-        if name not in ds.dims:
-            raise SpecError(key, "a grid dimension of the sweep: " + ", ".join(d for d in ds.dims if d != "axis"),
-                            name)
+    out = check_plot_output(Path(out), overwrite)
+    ds, spec = open_sweep(Path(store), x, y)
     others = [d for d in ds.dims if d not in (x, y, "axis")]
     view = ds.isel({d: 0 for d in others}).transpose(y, x, ...)
     xs, ys = view[x].values, view[y].values
@@ -68,7 +122,7 @@ def plot_sweep(store: Path, x: str, y: str, out: Path) -> Path:
     ok = ds["tail_fit"].values.ravel() == int(TailFit.OK)
     ax = axes[2]
     if ok.any():
-        theory = theory_rates(ds)
+        theory = theory_rates(ds, spec)
         ax.scatter(theory[ok], fitted[ok], s=18, c="tab:blue")
         top = max(theory[ok].max(), fitted[ok].max()) * 1.1
         ax.plot([0, top], [0, top], "k--", lw=1, label="fit = theory")
@@ -79,8 +133,10 @@ def plot_sweep(store: Path, x: str, y: str, out: Path) -> Path:
     ax.set_xlabel("linear theory (docs/physics.md)")
     ax.set_ylabel("fitted tail rate")
     ax.set_title(f"tail rate: fit vs theory ({int(ok.sum())} points fitted)")
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        fig.savefig(out, dpi=110)
+    except OSError as err:
+        raise ParameterError("out", str(out), f"a writable path ({err.strerror})") from None
+    finally:
+        plt.close(fig)
     return out
