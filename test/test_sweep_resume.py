@@ -5,6 +5,7 @@ with the store resumable."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -348,6 +349,33 @@ def test_ctrl_c_is_one_line_rc_130_no_process_left_and_the_store_resumes(tmp_pat
              and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE]
     assert alive == [], alive
     assert int(xr.open_zarr(out).completed.sum()) >= 2 * done
+    rc = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=180)
+    assert rc.returncode == 0, rc.stderr
+    assert _open(out).identical(_open(reference))
+
+
+@pytest.mark.slow
+def test_workers_killed_again_and_again_stop_in_one_line_and_the_store_resumes(tmp_path):
+    path = _write(tmp_path, LONG)
+    reference = tmp_path / "reference.zarr"
+    run_sweep(parse_spec(LONG), reference, progress=False)
+    out = tmp_path / "s.zarr"
+    cmd = [str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", str(out), "--no-progress", "--workers", "2"]
+    env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}   # KilledWorker at the first death
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    kills, deadline = 0, time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        if _flag_chunks(out) >= 2:   # then SIGKILL each worker process the nannies start, once it runs tasks
+            for child in psutil.Process(proc.pid).children(recursive=True):
+                with contextlib.suppress(psutil.Error):
+                    if "spawn_main" in " ".join(child.cmdline()) and time.time() - child.create_time() > 1.5:
+                        child.kill()
+                        kills += 1
+        time.sleep(0.2)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert kills and proc.returncode == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "KilledWorker" in lines[0] and "--resume" in lines[0], stderr
     rc = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=180)
     assert rc.returncode == 0, rc.stderr
     assert _open(out).identical(_open(reference))

@@ -39,6 +39,7 @@ import errno
 import fcntl
 import itertools
 import json
+import logging
 import os
 import re
 import shutil
@@ -482,7 +483,7 @@ def local_cluster(workers: int) -> Any:
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address="127.0.0.1:0", silence_logs=40)
+                            dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)
@@ -560,8 +561,8 @@ def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], c
     except Exception as err:
         if type(err).__name__ != "KilledWorker":   # distributed's, raised by a task's result
             raise
-        raise SweepStopped(f"Dask lost the workers running a chunk too often ({err})", out, done["chunks"],
-                           len(pending), done["points"]) from None
+        raise SweepStopped("the workers running a chunk died too often (Dask's KilledWorker: see the workers' "
+                           "logs)", out, done["chunks"], len(pending), done["points"]) from None
 
 
 def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int | None = None,
