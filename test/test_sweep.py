@@ -6,7 +6,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,9 @@ import numpy as np
 import pytest
 import xarray as xr
 import yaml
+from sweep_support import free_port as _free_port
+from sweep_support import open_store as _open
+from sweep_support import write_spec as _write
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.cli import main
@@ -27,14 +29,6 @@ GRID = {"base": {"preset": "case_e", "t_end": 90.0}, "axes": {"d": [0.0, 0.1, 0.
         "chunk": 2}
 
 
-def _write(tmp_path: Path, spec: dict, name: str = "spec.yaml") -> Path:
-    path = tmp_path / name
-    path.write_text(yaml.safe_dump(spec))
-    return path
-
-
-def _open(path: Path) -> xr.Dataset:
-    return xr.open_zarr(path).load()
 
 
 #: a zarr (format 2) chunk file: not .zarray / .zattrs, nor a write in progress (<key>.<uuid>.partial)
@@ -223,11 +217,6 @@ def test_local_cluster_of_two_worker_processes_gives_the_same_dataset(tmp_path):
                  "--no-progress"]) == 0
     assert _open(dask).identical(_open(local))
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,7 +19,9 @@ import numpy as np
 import psutil
 import pytest
 import xarray as xr
-import yaml
+from sweep_support import free_port as _free_port
+from sweep_support import open_store as _open
+from sweep_support import write_spec as _write
 
 from quasirigid_sim.cli import main
 from quasirigid_sim.sweep import load_spec, parse_spec, run_sweep
@@ -33,14 +34,6 @@ LONG = {"base": {"preset": "case_e", "t_end": 400.0},
         "axes": {"d": np.linspace(0.0, 0.4, 12).tolist(), "gamma": [0.0, 0.05, 0.5, 1.0]}, "chunk": 2}
 
 
-def _write(folder: Path, spec: dict, name: str = "spec.yaml") -> Path:
-    path = folder / name
-    path.write_text(yaml.safe_dump(spec))
-    return path
-
-
-def _open(path: Path) -> xr.Dataset:
-    return xr.open_zarr(path).load()
 
 
 @pytest.fixture(scope="module")
@@ -232,11 +225,6 @@ def test_resume_of_what_is_not_this_sweeps_store_is_one_line_and_leaves_it(tmp_p
               "'out'", fragment)
     assert _listing(out) == before
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.slow
