@@ -328,12 +328,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         figures = run_sweep(spec, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler,
                             progress=False if args.no_progress else None)
-    except SweepInterrupted as stop:
-        print(f"quasirigid-sim: {stop}", file=sys.stderr)
-        return 130
     except SweepStopped as stop:
-        print(f"quasirigid-sim: error: {stop}", file=sys.stderr)
-        return 2
+        below_bar = "\n" if not args.no_progress and sys.stderr.isatty() else ""   # the bar has no newline yet
+        interrupted = isinstance(stop, SweepInterrupted)
+        print(f"{below_bar}quasirigid-sim: {'' if interrupted else 'error: '}{stop}", file=sys.stderr)
+        return 130 if interrupted else 2
     if figures["partial_writes_removed"]:
         print(f"removed {figures['partial_writes_removed']} half-written keys the crashed run left in {out}")
     if figures["coordinates_repaired"]:

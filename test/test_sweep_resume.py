@@ -299,6 +299,16 @@ def test_a_full_disk_mid_sweep_is_one_line_and_the_store_resumes_identically(tmp
     assert _open(out).identical(_open(reference))
 
 
+@pytest.mark.slow
+def test_a_disk_full_while_the_store_is_created_is_one_line_and_leaves_nothing(tmp_path, capsys, small_disk):
+    folder, resize = small_disk
+    resize(64 << 10)   # room for a few of the template's 78 keys
+    out = folder / "s.zarr"
+    _one_line(capsys, 2, ["sweep", str(_write(tmp_path, SMALL)), "--out", str(out), "--no-progress"], "'out'",
+              "No space left on device", "nothing was left behind")
+    assert list(folder.iterdir()) == []
+
+
 # --- item 6: Ctrl-C -------------------------------------------------------------------------------------------
 
 def _flag_chunks(store: Path) -> int:
@@ -351,17 +361,19 @@ def test_workers_killed_again_and_again_stop_in_one_line_and_the_store_resumes(t
     cmd = [str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", str(out), "--no-progress", "--workers", "2"]
     env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}   # KilledWorker at the first death
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    kills, deadline = 0, time.monotonic() + 120
+    killed: set[int] = set()
+    deadline = time.monotonic() + 120
     while proc.poll() is None and time.monotonic() < deadline:
-        if _flag_chunks(out) >= 2:   # then SIGKILL each worker process the nannies start, once it runs tasks
+        if _flag_chunks(out) >= 2 and len(killed) < 3:   # then SIGKILL worker processes busy with tasks
             for child in psutil.Process(proc.pid).children(recursive=True):
                 with contextlib.suppress(psutil.Error):
-                    if "spawn_main" in " ".join(child.cmdline()) and time.time() - child.create_time() > 1.5:
+                    if "spawn_main" in " ".join(child.cmdline()) and child.pid not in killed \
+                            and time.time() - child.create_time() > 1.5:
                         child.kill()
-                        kills += 1
+                        killed.add(child.pid)
         time.sleep(0.2)
     stdout, stderr = proc.communicate(timeout=60)
-    assert kills and proc.returncode == 2, stderr
+    assert killed and proc.returncode == 2, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and "KilledWorker" in lines[0] and "--resume" in lines[0], stderr
     rc = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=180)

@@ -526,13 +526,13 @@ def _executor(workers: int | None, scheduler: str | None, client: Any) -> Iterat
             cluster = local_cluster(workers)
             client = Client(cluster)
         yield client
-    finally:
+    finally:   # bounded: a cluster whose workers are dying must not hold the driver
         with contextlib.suppress(Exception):
             if client is not None:
-                client.close()
+                client.close(timeout=10)
         with contextlib.suppress(Exception):
             if cluster is not None:
-                cluster.close()
+                cluster.close(timeout=20)
 
 
 def _points(block: tuple[slice, ...]) -> int:
