@@ -199,7 +199,10 @@ def _remove_abandoned_creations(out: Path) -> None:
         match = CREATING.fullmatch(path.name)
         if not match or match["name"] != out.name or not path.is_dir():
             continue
-        fd = os.open(path, os.O_RDONLY)
+        try:
+            fd = os.open(path, os.O_RDONLY)
+        except OSError:
+            continue
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -226,8 +229,11 @@ def create_store(spec: SweepSpec, out: Path) -> None:
         else:
             encoding[name] = {"filters": [_crc32()]}
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.creating"
-    tmp.mkdir()
-    lock = os.open(tmp, os.O_RDONLY)
+    try:
+        tmp.mkdir()
+        lock = os.open(tmp, os.O_RDONLY)
+    except OSError as err:
+        raise ParameterError("out", str(out), f"a path where the store can be written ({err.strerror})") from None
     try:
         fcntl.flock(lock, fcntl.LOCK_EX)
         ds.to_zarr(tmp, mode="w-", compute=True, encoding=encoding, zarr_format=2, consolidated=True)
@@ -239,8 +245,8 @@ def create_store(spec: SweepSpec, out: Path) -> None:
             raise ParameterError("out", str(out), "a path that does not exist yet (another sweep created "
                                  "it meanwhile)") from None
         if isinstance(err, OSError):
-            raise ParameterError("out", str(out), f"a path with room for the store's template ({err.strerror}; "
-                                 "nothing was left behind)") from None
+            raise ParameterError("out", str(out), f"a path where the store can be written ({err.strerror} while "
+                                 "creating it; nothing was left behind)") from None
         raise
     finally:
         os.close(lock)
