@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,6 +16,9 @@ import numpy as np
 import pytest
 import xarray as xr
 import yaml
+from sweep_support import free_port as _free_port
+from sweep_support import open_store as _open
+from sweep_support import write_spec as _write
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.cli import main
@@ -27,14 +30,6 @@ GRID = {"base": {"preset": "case_e", "t_end": 90.0}, "axes": {"d": [0.0, 0.1, 0.
         "chunk": 2}
 
 
-def _write(tmp_path: Path, spec: dict, name: str = "spec.yaml") -> Path:
-    path = tmp_path / name
-    path.write_text(yaml.safe_dump(spec))
-    return path
-
-
-def _open(path: Path) -> xr.Dataset:
-    return xr.open_zarr(path).load()
 
 
 #: a zarr (format 2) chunk file: not .zarray / .zattrs, nor a write in progress (<key>.<uuid>.partial)
@@ -67,7 +62,10 @@ def test_grid_dataset_follows_the_contract_and_matches_single_runs(tmp_path):
     assert ds["M_final"].dims == ("d", "gamma", "axis")
     meanings = ds["verdict"].attrs["flag_meanings"].split()
     assert meanings[:2] == ["flipping", "relaxed"] and list(ds["verdict"].attrs["flag_values"]) == [int(v) for v in Verdict]
-    assert ds.attrs["quasirigid_sim_version"] and "case_e" in ds.attrs["spec"]
+    assert ds.attrs["quasirigid_sim_version"]
+    stored = json.loads(ds.attrs["spec"])   # the resolved spec: the preset read in, no name or path left
+    assert "preset" not in stored["base"] and stored["base"]["sigma"] == 0.1 and stored["base"]["t_end"] == 90.0
+    assert parse_spec(stored).parameters(5).as_mapping() == parse_spec(GRID).parameters(5).as_mapping()
     assert (ds["completed"] == 1).all() and (ds["status"] == 0).all()
     # one point against a single run with the same parameters
     params = SimParameters(d=0.3, gamma=0.5)
@@ -214,25 +212,6 @@ def test_sigkill_mid_write_leaves_debris_that_readers_ignore_and_resume_removes(
 
 
 @pytest.mark.slow
-def test_resume_of_a_store_killed_while_it_was_created_is_one_line_and_exit_2(tmp_path, capsys):
-    path = _write(tmp_path, SMALL)
-    crashed = tmp_path / "crashed.zarr"
-    args = ["sweep", str(path), "--out", str(crashed), "--no-progress"]
-    killed = subprocess.run([sys.executable, "-c", KILL_AT_RENAME, "5", r".*", *args], capture_output=True,
-                            timeout=120)
-    assert killed.returncode == -signal.SIGKILL and crashed.is_dir() and not (crashed / ".zmetadata").exists()
-    assert main([*args, "--resume"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "'out'" in err and "without --resume" in err
-    other = _write(tmp_path, {**SMALL, "chunk": 4}, "other.yaml")
-    done = tmp_path / "done.zarr"
-    run_sweep(parse_spec(SMALL), done, progress=False)
-    assert main(["sweep", str(other), "--out", str(done), "--resume", "--no-progress"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "same spec" in err
-
-
-@pytest.mark.slow
 def test_local_cluster_of_two_worker_processes_gives_the_same_dataset(tmp_path):
     local, dask = tmp_path / "local.zarr", tmp_path / "dask.zarr"
     run_sweep(parse_spec(GRID), local, progress=False)
@@ -240,11 +219,6 @@ def test_local_cluster_of_two_worker_processes_gives_the_same_dataset(tmp_path):
                  "--no-progress"]) == 0
     assert _open(dask).identical(_open(local))
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
