@@ -65,7 +65,8 @@ def test_ros2_run_lookup_finds_and_runs_sim_node(colcon_install, probe):
 
         got = []
         probe.create_subscription(Clock, "/clock", got.append, 10)
-        assert spin_until(probe, lambda: len(got) > 10, 20.0, probe.executor_for_test)
+        # a fresh install compiles the core's kernels on its first start (~15 s of CPU, more under load)
+        assert spin_until(probe, lambda: len(got) > 10, 120.0, probe.executor_for_test)
         # it runs from the colcon install, not from the source tree
         where = subprocess.run([sys.executable, "-c", "import quasirigid_sim, sys; print(quasirigid_sim.__file__)"],
                                env=env, capture_output=True, text=True, timeout=60, cwd="/", check=True)

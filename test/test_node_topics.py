@@ -48,9 +48,16 @@ def test_inertia_is_four_times_the_other_two_moments(shared):
     moments = np.array([m.data for m in got[NS + "principal_moments"]])
     inertia = np.array([m.data for m in got[NS + "inertia"]])
     assert np.all(moments > 0)
-    n = min(len(moments), len(inertia))
-    assert n > 10
-    assert np.allclose(inertia[:n], 4 * (moments[:n].sum(axis=1, keepdims=True) - moments[:n]), atol=1e-12)
+    expected = 4 * (moments.sum(axis=1, keepdims=True) - moments)
+    # the two subscriptions may match a tick or two apart (DDS matches each pair on its own): pair the
+    # streams at the offset where they agree, a tick's inertia with the same tick's moments
+    paired = []
+    for offset in range(-5, 6):
+        a, b = inertia[max(offset, 0):], expected[max(-offset, 0):]
+        n = min(len(a), len(b))
+        if n > 10 and np.allclose(a[:n], b[:n], atol=1e-12):
+            paired.append(offset)
+    assert len(paired) == 1, f"offsets where the streams agree: {paired}"
 
 
 def test_markers_are_a_box_sized_by_the_moments_at_their_stamp_and_three_coloured_axes(shared):
