@@ -100,3 +100,31 @@ def test_the_hot_loop_is_vectorized_without_fma():
     assert "VECTORIZED, no FMA" in proc.stdout
     stages = next(line for line in proc.stdout.splitlines() if line.strip().startswith("stages"))
     assert "vmulpd ymm" in stages or "vmulpd zmm" in stages
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_threaded_batch_returns_after_a_block_not_the_whole_batch():
+    # the other threads used to take block after block until the batch was done before the
+    # KeyboardInterrupt reached the caller
+    import os
+    import signal
+    import threading
+    import time
+
+    from quasirigid_sim import SimParameters
+
+    rng = np.random.default_rng(5)
+    bodies = Bodies.from_parameters([SimParameters(d=float(d), gamma=0.05) for d in rng.uniform(0.02, 0.4, 960)])
+    run_batch(bodies.subset(np.arange(8)), 1.0, 0.5, workers=2, lanes=4)   # compiled before it is timed
+    start = time.monotonic()
+    run_batch(bodies, 300.0, 0.05, workers=2, lanes=4)
+    whole = time.monotonic() - start
+    timer = threading.Timer(0.1 * whole, os.kill, (os.getpid(), signal.SIGINT))
+    start = time.monotonic()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(bodies, 300.0, 0.05, workers=2, lanes=4)
+    interrupted = time.monotonic() - start
+    timer.join()
+    print(f"\nwhole batch {whole:.2f} s, interrupted at {0.1 * whole:.2f} s, returned at {interrupted:.2f} s")
+    assert interrupted < 0.5 * whole

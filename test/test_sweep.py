@@ -94,6 +94,21 @@ def test_random_design_has_a_sample_dimension_and_reproduces_with_its_seed(tmp_p
     assert sorted(np.floor(values / 0.4 * 12).astype(int)) == list(range(12))
 
 
+def test_a_thermal_point_has_its_own_path_whatever_the_chunking(tmp_path):
+    # a point's random stream is its global index: chunk 1 used to give every point stream 0 (one path)
+    base = {"base": {"preset": "case_e", "temperature": 0.05, "t_end": 20.0},
+            "axes": {"d2": [0.1, 0.11, 0.12, 0.13]}}
+    one, four = tmp_path / "one.zarr", tmp_path / "four.zarr"
+    run_sweep(parse_spec({**base, "chunk": 1}), one, progress=False)
+    run_sweep(parse_spec({**base, "chunk": 4}), four, progress=False)
+    a, b = _open(one), _open(four)
+    names = [n for n in a.data_vars if n != "completed"]
+    for name in names:
+        assert np.array_equal(a[name].values, b[name].values, equal_nan=a[name].dtype.kind == "f"), name
+    # and the points' paths differ: the last point's state is not the first's
+    assert not np.array_equal(a["M_final"].values[0], a["M_final"].values[-1])
+
+
 @pytest.mark.parametrize("spec, key", [
     ({"axes": {"dd": [0.1]}}, "axes.dd"),
     ({"axes": {"sigma": [0.0, 0.1]}}, "axes.sigma"),

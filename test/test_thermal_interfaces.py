@@ -319,3 +319,13 @@ def test_the_sample_paths_temperature_column_is_the_adiabatic_bodys():
     assert status.tolist() == [0, 0]
     assert np.array_equal(out[0, :, -1], traj.temperature) and np.array_equal(out[0, :, :12], traj.y)
     assert out[1, 2, -1] != out[0, 2, -1]                    # stream 1 is another path
+
+
+@pytest.mark.parametrize("sde_dt", [1e-19, 1e-300])
+def test_a_tiny_sde_dt_is_stopped_by_the_step_limit_never_one_huge_step(sde_dt):
+    # 1/1e-300 steps used to overflow numba's int (to a negative count) and became one step of h = 0.5
+    from quasirigid_sim.core.dop853 import SolverStatus
+
+    result = simulate(SimParameters(temperature=0.1, sde_dt=sde_dt), 1.0, 0.5)
+    assert result.blow_up is not None and result.blow_up.status == SolverStatus.MAX_STEPS, result.blow_up
+    assert result.stats.nsteps == 0 and result.trajectory.t.tolist() == [0.0]

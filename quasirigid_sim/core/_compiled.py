@@ -78,3 +78,11 @@ kernel = _decorator()
 
 #: the same, inlined into its callers at numba-IR level (small helpers of the step loop)
 inline_kernel = _decorator(inline="always")
+
+
+def default_workers() -> int:
+    """Cores this process may run on (the kernels' threads)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1

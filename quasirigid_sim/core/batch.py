@@ -25,7 +25,6 @@ thread pool hands out blocks dynamically and is safe inside a Dask worker.
 
 from __future__ import annotations
 
-import os
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -33,6 +32,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from . import thermal
+from ._compiled import default_workers
 from .equations import initial_state, pack_parameters
 from .lanes import STAT_FINISHED, Lanes, lane_count
 from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_NOISE, P_REST, P_S
@@ -44,8 +44,6 @@ from .summary import DetectorSettings
 BLOCK = 64
 #: at least this many blocks per thread (small batches: every thread gets work)
 BLOCKS_PER_THREAD = 4
-#: bodies at T > 0 per block handed to a thread (the stochastic path has no lanes)
-THERMAL_BLOCK = 8
 
 
 class Bodies:
@@ -127,7 +125,7 @@ def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     n_samples = sample_count(t_end, dt_out)
     rows = np.full((loud.size, N_SUMMARY), np.nan)
     sub = bodies.subset(loud)
-    blocks = [(lo, min(lo + THERMAL_BLOCK, loud.size)) for lo in range(0, loud.size, THERMAL_BLOCK)]
+    blocks = [(lo, min(lo + thermal.BLOCK, loud.size)) for lo in range(0, loud.size, thermal.BLOCK)]
 
     def work(block: tuple[int, int]) -> int:
         lo, hi = block
@@ -176,31 +174,30 @@ def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
             reported[0] = done
             progress(done)
 
+    stop = threading.Event()   # set when this thread leaves early (Ctrl-C): the others end after their block
+
     def work(lanes_: Lanes, after_block: Callable[[], None]) -> None:
-        while True:
+        while not stop.is_set():
             with lock:
                 queue = next(blocks, None)
             if queue is None:
                 break
             lanes_.advance_batch(*args, queue, float(t_end), times, g, max_steps, out, False, observe)
             after_block()
-        lanes_.advance_batch(*args, order[:0], float(t_end), times, g, max_steps, out, True, observe)
+        if not stop.is_set():
+            lanes_.advance_batch(*args, order[:0], float(t_end), times, g, max_steps, out, True, observe)
 
     if n_threads == 1:
         work(workspaces[0], report)
     else:
         with ThreadPoolExecutor(n_threads - 1, thread_name_prefix="lanes") as pool:
             others = [pool.submit(work, w, lambda: None) for w in workspaces[1:]]
-            work(workspaces[0], report)   # this thread is a worker too, and reports
-            for future in others:
-                future.result()
+            try:
+                work(workspaces[0], report)   # this thread is a worker too, and reports
+                for future in others:
+                    future.result()
+            finally:
+                stop.set()
     report()
     return out
 
-
-def default_workers() -> int:
-    """Cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1

@@ -108,9 +108,9 @@ class Integrator:
         """Take d, γ, Σ and the temperature of ``params`` from the next step on (the state is kept).
 
         A new temperature of an adiabatic body sets its thermal energy ℰ = C·T at once.
-        Everything else (model, body, S, initial state, tolerances, thermal mode, C, seed,
-        sde_dt) stays as it is until :meth:`reset` or a new Integrator: those define the
-        run, not its course.
+        Everything else of ``params`` (model, body, S, initial state, tolerances, thermal
+        mode, C, seed, sde_dt) is not taken: those define the run, not its course; a new
+        Integrator takes them (:meth:`reset` starts the current run again).
         """
         self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma,
                                           temperature=params.temperature)

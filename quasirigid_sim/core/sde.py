@@ -62,6 +62,8 @@ KICK_FIRST, KICK_SECOND, TURN_FIRST, TURN_SECOND = 0, 3, 6, 9
 ENERGY_CHECK_TEMPERATURE, ENERGY_CHECK_RELATIVE = 1e-4, 1e-6
 #: DOP853 steps a redone drift may take before the step counts as failed (stiff: "step too small")
 FALLBACK_MAX_STEPS = 100_000
+#: most steps step_count gives (far above any step limit, far below int64's range)
+STEP_COUNT_MAX = 2.0 ** 62
 #: the moment bound at T > 0 allows E_mech(0) + THERMAL_MARGIN·T (isothermal; an adiabatic body has
 #: E_mech ≤ E_mech(0) + ℰ(0) exactly): V_el beyond it has Boltzmann weight < e^-40 at the bound's factor 2
 THERMAL_MARGIN = 10.0
@@ -396,8 +398,12 @@ def adiabatic_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k
 
 @inline_kernel
 def step_count(span, bound):  # pragma: no cover - compiled
-    """Equal steps of at most ``bound`` that cover ``span`` (a span of k·bound takes k, not k + 1)."""
-    return max(1, int(math.ceil(span / bound * (1.0 - 1e-12))))
+    """Equal steps of at most ``bound`` that cover ``span`` (a span of k·bound takes k, not k + 1).
+
+    At most STEP_COUNT_MAX (then the step limit stops the run): numba's math.ceil returns an int,
+    which overflows to a negative number above 2⁶³, and max(1, ·) made that one huge step.
+    """
+    return max(1, int(min(np.ceil(span / bound * (1.0 - 1e-12)), STEP_COUNT_MAX)))
 
 
 @inline_kernel

@@ -32,14 +32,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from . import dop853, sde
-from ._compiled import inline_kernel, kernel
+from ._compiled import default_workers, inline_kernel, kernel
 from .dop853 import SolverStatus
 from .equations import initial_state, pack_parameters
 from .layout import (
@@ -84,6 +83,8 @@ from .summary import (
 )
 
 _NOT_REACHED = int(TailFit.NOT_REACHED)
+#: stochastic bodies per block handed to a thread (the stochastic path has no lanes)
+BLOCK = 8
 
 
 # --- thresholds under noise -----------------------------------------------------------
@@ -251,14 +252,14 @@ def sample_paths(params: Sequence[SimParameters], times: np.ndarray, streams: Se
     atol = np.array([p.atol for p in params])
     out = np.full((len(params), times.size, N_THERMAL_STATE), np.nan)
     status = np.zeros(len(params), dtype=np.int64)
-    blocks = [(lo, min(lo + 8, len(params))) for lo in range(0, len(params), 8)]
+    blocks = [(lo, min(lo + BLOCK, len(params))) for lo in range(0, len(params), BLOCK)]
 
     def work(block: tuple[int, int]) -> None:
         lo, hi = block
         _sample_block(y0[lo:hi], packed[lo:hi], keys[lo:hi], rtol[lo:hi], atol[lo:hi], times, max_steps,
                       out[lo:hi], status[lo:hi])
 
-    with ThreadPoolExecutor(workers or len(os.sched_getaffinity(0))) as pool:
+    with ThreadPoolExecutor(workers or default_workers()) as pool:
         list(pool.map(work, blocks))
     return out, status
 

@@ -119,8 +119,11 @@ def block_indices(shape: tuple[int, ...], block: tuple[slice, ...]) -> np.ndarra
 
 
 def block_bodies(spec: SweepSpec, indices: np.ndarray) -> Bodies:
-    """The packed parameters of the points ``indices`` (what a task carries)."""
-    return Bodies.from_parameters([spec.parameters(int(i)) for i in indices])
+    """The packed parameters of the points ``indices`` (what a task carries).
+
+    A point's random stream at T > 0 is its global index: its path does not depend on the chunking.
+    """
+    return Bodies.from_parameters([spec.parameters(int(i)) for i in indices], streams=indices)
 
 
 def run_bodies(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings,
