@@ -1,65 +1,16 @@
-"""T = 0 is today's deterministic model bit for bit, and T → 0 converges to it (issue 14, test 7).
+"""T → 0 converges to the deterministic model (issue 14, test 7); docs/physics.md, "Thermal fluctuations".
 
-The golden numbers were written by test/data/make_t0_golden.py from main at f7f864d, before the
-thermal model existed: summary rows reaching every verdict, sampled runs of the five cases and the
-node's incremental path. docs/physics.md, "Thermal fluctuations".
+That T = 0 *is* the deterministic model of f7f864d bit for bit (batch rows of every verdict, simulate,
+the node's ticks, the thermal columns 0) is held by test_identity.py's golden results.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
-import pytest
-from data.make_t0_golden import node_ticks
 
 from quasirigid_sim import SimParameters, simulate
-from quasirigid_sim.core.batch import Bodies, run_batch
-from quasirigid_sim.core.equations import pack_parameters
-from quasirigid_sim.core.layout import P_NOISE, SUMMARY
-
-DATA = Path(__file__).resolve().parent / "data"
-GOLDEN = np.load(DATA / "t0_golden.npz")
-META = json.loads((DATA / "t0_golden.json").read_text())
-CASES = {"a": dict(model="euler", d=0.0, gamma=0.0), "b": dict(d=0.0, gamma=0.0), "c": dict(d=0.0, gamma=0.05),
-         "d": dict(d=0.1, gamma=0.0), "e": dict(d=0.1, gamma=0.05)}
-
-
-def _old_fields(row: np.ndarray) -> np.ndarray:
-    """The fields the summary row had at f7f864d, by name, in that order (the row has grown since)."""
-    return np.concatenate([np.atleast_1d(row[..., SUMMARY.slice(name)]).reshape(*row.shape[:-1], -1)
-                           for name in META["fields"]], axis=-1)
-
-
-def test_t0_summary_rows_are_bit_identical_to_f7f864d_for_every_verdict():
-    params = [SimParameters.from_mapping(m) for m in META["random_points"]]
-    assert not any(pack_parameters(p)[P_NOISE] for p in params)
-    rows = run_batch(Bodies.from_parameters(params), 40.0, 0.05)
-    assert np.array_equal(_old_fields(rows), GOLDEN["rows_random"], equal_nan=True)
-    assert (rows[:, SUMMARY.offset("temperature_final")] == 0).all()
-    assert (rows[:, SUMMARY.offset("drift_fallbacks")] == 0).all()
-    for name, mapping, t_end, max_steps in META["verdict_points"]:
-        row = run_batch(Bodies.from_parameters([SimParameters.from_mapping(mapping)]), t_end, 0.05,
-                        max_steps=max_steps)[0]
-        assert np.array_equal(_old_fields(row), GOLDEN[f"row_{name}"], equal_nan=True), name
-
-
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_t0_simulate_is_bit_identical_to_f7f864d(case):
-    result = simulate(SimParameters(**CASES[case]), 60.0, 0.05)
-    assert np.array_equal(result.trajectory.y, GOLDEN[f"simulate_{case}_y"])
-    assert [result.stats.nsteps, result.stats.nfev] == GOLDEN[f"simulate_{case}_stats"].tolist()
-    summary = result.summary()
-    assert np.array_equal(_old_fields(summary.row), GOLDEN[f"simulate_{case}_row"], equal_nan=True)
-    assert np.array_equal(np.array(summary.flip_times), GOLDEN[f"simulate_{case}_flips"])
-    assert (result.trajectory.temperature == 0).all()
-
-
-def test_t0_node_ticks_are_bit_identical_to_f7f864d():
-    for key, value in node_ticks().items():
-        assert np.array_equal(value, GOLDEN[f"ticks_{key}"]), key
 
 
 def test_noise_needs_dissipation_and_a_temperature():
