@@ -18,6 +18,8 @@ from .core.config import ConfigError, preset_path, read_parameter_file, split_pa
 from .core.outputs import check_output
 from .core.parameters import (
     ATOL_RANGE,
+    DEFAULT_DT_OUT,
+    DEFAULT_T_END,
     EXACT_SOURCE_ROTVEC,
     PRESET_TILT,
     RTOL_RANGE,
@@ -31,7 +33,6 @@ from .core.parameters import (
     range_text,
 )
 from .core.relaxed_state import STEP_PER_RATE_DEFAULT, STEP_PER_RATE_LIMIT
-from .core.run import DEFAULT_DT_OUT, DEFAULT_T_END
 from .progress import Progress
 from .sweep.spec import SpecError
 

@@ -22,6 +22,8 @@ from sweep_support import write_spec as _write
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.cli import main
+from quasirigid_sim.core.dop853 import SolverStatus
+from quasirigid_sim.core.integrator import failure_reason
 from quasirigid_sim.core.summary import Verdict
 from quasirigid_sim.sweep import SpecError, parse_spec, run_sweep
 
@@ -57,9 +59,15 @@ def test_grid_dataset_follows_the_contract_and_matches_single_runs(tmp_path):
                  "E_dissipated_diffusion", "E_dissipated_friction", "steps", "evaluations", "status",
                  "status_reason"):
         assert name in ds, name
-        if name != "status_reason":
-            assert ds[name].attrs["units"] and ds[name].attrs["long_name"], name
+        assert ds[name].attrs["units"] and ds[name].attrs["long_name"], name
     assert ds["M_final"].dims == ("d", "gamma", "axis")
+    # status_reason: a flag variable (the status codes) with its texts in attributes, no string per point
+    assert all(ds[v].dtype.kind not in "USO" for v in ds.variables), {v: ds[v].dtype for v in ds.variables}
+    reason = ds["status_reason"]
+    assert reason.dtype == np.int8 and (reason == ds["status"]).all()
+    assert list(reason.attrs["flag_values"]) == [int(s) for s in SolverStatus]
+    assert reason.attrs["flag_meanings"].split() == [s.name.lower() for s in SolverStatus]
+    assert reason.attrs["flag_texts"] == ["", *(failure_reason(s, None, None) for s in list(SolverStatus)[1:])]
     meanings = ds["verdict"].attrs["flag_meanings"].split()
     assert meanings[:2] == ["flipping", "relaxed"] and list(ds["verdict"].attrs["flag_values"]) == [int(v) for v in Verdict]
     assert ds.attrs["quasirigid_sim_version"]

@@ -102,17 +102,16 @@ def test_bad_workers_or_scheduler_is_one_line_and_creates_nothing(tmp_path, caps
 
 # --- item 5: sizes, files, nesting -----------------------------------------------------------------------
 
-@pytest.mark.parametrize("text, key", [
-    ("axes: {d: {linspace: [0, 1, 100000000]}}", "axes"),
-    ("axes: {d: {linspace: [0, 1, 1000000000]}}", "axes"),
-    ("axes: {d: {linspace: [0, 1, 100000000000000000000000]}}", "axes"),
-    ("axes: {d: {linspace: [0, 1, 100000]}, gamma: {linspace: [0, 1, 100000]}}", "axes"),
-    ("samples: {n: 1000000000, ranges: {d: [0, 1]}}", "samples.n"),
-    ("samples: {n: 100000000000000000000000, ranges: {d: [0, 1]}}", "samples.n"),
+@pytest.mark.parametrize("text, key, fragment", [
+    ("axes: {d: {linspace: [0, 1, 1000000000000]}}", "axes.d.linspace", "values per axis"),
+    ("axes: {d: {linspace: [0, 1, 100000000000000000000000]}}", "axes.d.linspace", "values per axis"),
+    ("axes: {d: {linspace: [0, 1, 10000000]}, gamma: {linspace: [0, 1, 10000000]}}", "axes", "bytes per point"),
+    ("samples: {n: 100000000000, ranges: {d: [0, 1]}}", "samples.n", "bytes per point"),
+    ("samples: {n: 100000000000000000000000, ranges: {d: [0, 1]}}", "samples.n", "bytes per point"),
 ])
-def test_sizes_above_the_memory_limit_are_refused_before_allocating(tmp_path, capsys, text, key):
+def test_sizes_above_the_memory_limit_are_refused_before_allocating(tmp_path, capsys, text, key, fragment):
     err = _refused(tmp_path, capsys, text, key)
-    assert "bytes per point" in err and "at most" in err
+    assert fragment in err and "at most" in err
 
 
 def test_a_count_written_as_a_float_is_refused(tmp_path, capsys):
@@ -120,10 +119,26 @@ def test_a_count_written_as_a_float_is_refused(tmp_path, capsys):
 
 
 def test_the_limit_is_the_memory_the_driver_needs_per_point():
-    per_point = driver_bytes_per_point(0)
-    assert 500 < per_point < 2000 and driver_bytes_per_point(2) > per_point
+    # no row, text or flag per point: a grid holds its list of blocks (about a byte per point at the
+    # default chunk), a random design its k doubles per point
+    assert driver_bytes_per_point(0) < 2 and driver_bytes_per_point(0, chunk=1) > 100
+    assert driver_bytes_per_point(2) >= 16 and driver_bytes_per_point(3) - driver_bytes_per_point(2) == 8
+    assert driver_bytes_per_point(2, design="lhs") > driver_bytes_per_point(2, design="random")
     spec = parse_spec({"axes": {"d": {"linspace": [0, 1, 1000]}, "gamma": {"linspace": [0, 1, 1000]}}})
-    assert spec.size == 10**6 <= max_points(0)   # a million-point grid fits on a machine of this size
+    assert spec.size == 10**6 <= max_points(0) / 1000   # a billion-point grid would fit on a machine of this size
+    assert 10**7 <= max_points(2) / 10   # and a random design of 10⁸ points
+
+
+def test_a_logspace_that_overflows_is_refused(tmp_path, capsys):
+    _refused(tmp_path, capsys, "axes: {sigma: {logspace: [0, 400, 3]}}", "axes.sigma.logspace")
+
+
+def test_an_axis_is_validated_by_its_extremes_and_each_value_with_thermal_noise(tmp_path, capsys):
+    # without noise an axis's allowed values are an interval: the extremes name the fault
+    _refused(tmp_path, capsys, "axes: {d: {linspace: [-1, 1, 1001]}}", "axes.d")
+    _refused(tmp_path, capsys, "axes: {rtol: [1.0e-8, 1.0e-2, 1.0e-9]}", "axes.rtol")
+    with pytest.raises(SpecError, match="'axes.sigma'"):
+        parse_spec({"base": {"temperature": 0.01}, "axes": {"sigma": [0.1, 0.0, 0.2]}})
 
 
 @pytest.mark.parametrize("text, key", [

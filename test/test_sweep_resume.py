@@ -73,13 +73,13 @@ sys.addaudithook(hook)
 from quasirigid_sim.cli import main
 sys.exit(main(sys.argv[2:]))
 """
-#: creating SMALL's store renames 107 keys: the first .zgroup, .zattrs, arrays, coordinates, the
-#: consolidated metadata (104), the last group key (106), the folder itself (107)
-CREATION_RENAMES = 107
+#: creating SMALL's store renames 61 keys (metadata and coordinates only, no data chunk): the first .zgroup,
+#: .zattrs, arrays, coordinates, the consolidated metadata (59), the last group key (60), the folder itself (61)
+CREATION_RENAMES = 61
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n_kill", [1, 2, 10, 50, 104, 106, CREATION_RENAMES])
+@pytest.mark.parametrize("n_kill", [1, 2, 10, 50, CREATION_RENAMES - 2, CREATION_RENAMES - 1, CREATION_RENAMES])
 def test_a_kill_at_any_stage_of_creation_leaves_no_store_and_the_next_run_completes(tmp_path, reference, n_kill):
     path = _write(tmp_path, SMALL)
     out = tmp_path / "crashed.zarr"

@@ -13,6 +13,8 @@ Everything is computed in the principal (body) frame: with s = Qᵀ S,
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ._compiled import kernel
@@ -67,30 +69,52 @@ MOMENT_BOUND_MARGIN = 2.0
 
 def pack_parameters(params: SimParameters) -> np.ndarray:
     """Flatten a parameter set into the vector the compiled kernels read."""
-    p = np.zeros(N_PARAMS)
-    p[P_D:P_D + 3] = 0.0 if params.rigid else params.d
-    p[P_GAMMA:P_GAMMA + 3] = params.gamma
-    p[P_SIGMA:P_SIGMA + 3] = params.sigma
-    p[P_REST:P_REST + 3] = params.rest_moments
-    p[P_S:P_S + 3] = params.angular_momentum
-    p[P_RIGID] = 1.0 if params.rigid else 0.0
-    p[P_MOMENT_LIMIT:P_MOMENT_LIMIT + 3] = np.inf
-    # the thermal model (docs/physics.md, "Thermal fluctuations"); C = inf is the bath (isothermal)
-    p[P_TEMPERATURE] = params.temperature
-    p[P_HEAT_CAPACITY] = params.heat_capacity if params.adiabatic else np.inf
-    p[P_NOISE] = 1.0 if params.thermal_noise else 0.0
-    p[P_SDE_DT] = params.sde_step if params.thermal_noise else np.nan
-    p[P_WELL] = params.drift_scales[1] if params.thermal_noise else np.nan
+    noise = params.thermal_noise
+    return pack_parameter_rows(
+        1, d=params.d, gamma=params.gamma, sigma=params.sigma, rest_moments=params.rest_moments,
+        angular_momentum=params.angular_momentum, rigid=params.rigid, temperature=params.temperature,
+        # the thermal model (docs/physics.md, "Thermal fluctuations"); C = inf is the bath (isothermal)
+        heat_capacity=params.heat_capacity if params.adiabatic else np.inf, noise=1.0 if noise else 0.0,
+        sde_step=params.sde_step if noise else np.nan, well=params.drift_scales[1] if noise else np.nan)[0]
+
+
+def pack_parameter_rows(n: int, *, d: Any, gamma: Any, sigma: Any, rest_moments: Any, angular_momentum: Any,
+                        rigid: bool, temperature: Any, heat_capacity: Any, noise: Any, sde_step: Any,
+                        well: Any) -> np.ndarray:
+    """The packed vectors (n, N_PARAMS) of n bodies: each argument one value for all (a triple, a number)
+    or one per body ((n, 3), (n,)). :func:`pack_parameters` is the case n = 1 (sweeps pack blocks)."""
+    p = np.zeros((n, N_PARAMS))
+    p[:, P_D:P_D + 3] = 0.0 if rigid else d
+    p[:, P_GAMMA:P_GAMMA + 3] = gamma
+    p[:, P_SIGMA:P_SIGMA + 3] = sigma
+    p[:, P_REST:P_REST + 3] = rest_moments
+    p[:, P_S:P_S + 3] = angular_momentum
+    p[:, P_RIGID] = 1.0 if rigid else 0.0
+    p[:, P_MOMENT_LIMIT:P_MOMENT_LIMIT + 3] = np.inf
+    p[:, P_TEMPERATURE] = temperature
+    p[:, P_HEAT_CAPACITY] = heat_capacity
+    p[:, P_NOISE] = noise
+    p[:, P_SDE_DT] = sde_step
+    p[:, P_WELL] = well
     return p
 
 
 def initial_state(params: SimParameters) -> np.ndarray:
     """State vector at t = 0 from Λ(0), M(0) and Π(0)."""
-    y = np.zeros(N_STATE)
-    y[QUAT] = quaternion_from_rotvec(params.initial_rotvec)
-    r = np.sqrt(params.start_moments)
-    y[SHAPE] = r
-    y[SHAPE_RATE] = params.start_dilational_momentum / (2.0 * r)
+    return initial_states(quaternion_from_rotvec(params.initial_rotvec), params.start_moments,
+                          params.start_dilational_momentum)[0]
+
+
+def initial_states(quaternions: np.ndarray, start_moments: np.ndarray,
+                   start_dilational_momentum: np.ndarray) -> np.ndarray:
+    """States (n, N_STATE) at t = 0 from q(0) (n, 4), M(0) and Π(0) (n, 3; or one for all);
+    :func:`initial_state` is the case n = 1."""
+    quaternions = np.atleast_2d(quaternions)
+    y = np.zeros((quaternions.shape[0], N_STATE))
+    y[:, QUAT] = quaternions
+    r = np.sqrt(start_moments)
+    y[:, SHAPE] = r
+    y[:, SHAPE_RATE] = start_dilational_momentum / (2.0 * r)
     return y
 
 

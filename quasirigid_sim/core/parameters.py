@@ -49,6 +49,8 @@ S_NORM_RANGE = (1e-100, 1e100)
 RTOL_RANGE = (1e-14, 1e-3)
 #: allowed atol: below ~1e-20 the error scale of a component that starts at 0 is sub-round-off: no step passes
 ATOL_RANGE = (1e-20, 1e-3)
+#: default span and sample interval of an offline run (CLI, sweeps; presets set their own)
+DEFAULT_T_END, DEFAULT_DT_OUT = 300.0, 0.05
 #: smallest Σ_α: the shape oscillates at ~√(M^rest/Σ), so steps shrink like √Σ (1e-9 still runs, tested)
 SIGMA_MIN = 1e-9
 

@@ -182,9 +182,19 @@ def normal_table(stream_key, step0, steps, count):  # pragma: no cover - compile
 
 def stream_key(seed: int, stream: int = 0, replica: int = 0) -> np.ndarray:
     """The (seed, stream, replica) words the kernels take: uint64 (4,)."""
+    return stream_key_rows(seed, np.array([stream]), np.array([replica]))[0]
+
+
+def stream_key_rows(seed: int, streams: np.ndarray, replicas: np.ndarray) -> np.ndarray:
+    """The keys (n, 4) of n streams (and replicas, one each or one for all) of one seed."""
     if not 0 <= int(seed) < 2**64:
         raise ValueError(f"seed {seed!r} outside [0, 2^64)")
-    if not 0 <= int(stream) < STREAM_LIMIT or not 0 <= int(replica) < REPLICA_LIMIT:
-        raise ValueError(f"stream {stream!r} / replica {replica!r} outside [0, 2^32) / [0, 2^16)")
+    streams, replicas = np.broadcast_arrays(np.asarray(streams), np.asarray(replicas))
+    if streams.size and (streams.min() < 0 or streams.max() >= STREAM_LIMIT or replicas.min() < 0
+                         or replicas.max() >= REPLICA_LIMIT):
+        raise ValueError(f"stream {streams!r} / replica {replicas!r} outside [0, 2^32) / [0, 2^16)")
     seed = int(seed)
-    return np.array([seed & 0xFFFFFFFF, seed >> 32, int(stream), int(replica)], dtype=np.uint64)
+    keys = np.empty((streams.size, 4), dtype=np.uint64)
+    keys[:, 0], keys[:, 1] = seed & 0xFFFFFFFF, seed >> 32
+    keys[:, 2], keys[:, 3] = streams.ravel(), replicas.ravel()
+    return keys

@@ -13,8 +13,6 @@ from .layout import N_STATE, N_THERMAL_STATE
 from .parameters import ParameterError, SimParameters
 from .trajectory import Trajectory
 
-#: default span and sample interval of an offline run (CLI, sweeps; presets set their own)
-DEFAULT_T_END, DEFAULT_DT_OUT = 300.0, 0.05
 #: samples per chunk of a bulk run (between progress reports)
 CHUNK_SAMPLES = 2000
 #: most samples a stored run may hold (12 doubles each: ~1 GB); sweeps keep none and have no limit

@@ -1,10 +1,12 @@
 """How large a sweep the driver can hold: its memory per point, and the memory it may use.
 
-The driver builds the store's template in memory (one summary row per point,
-every variable, ``status_reason`` as text, ``completed``; a random design's
-values and their coordinates), so a spec is refused before anything is
-allocated when ``points × driver_bytes_per_point(k) > MEMORY_SHARE ×
-available_memory()``.
+The driver holds no summary row, text or flag per point: the store's template is metadata
+and coordinates only (written piece by piece), and a block's rows exist only while it runs and
+is written (memory O(chunk)). What grows with the points is the list of the blocks (one tuple of
+slices per chunk) and, for a random design, the design itself (k doubles per point, a coordinate
+of the store, from which each block's points are packed). A spec is refused before anything is
+allocated when ``points × driver_bytes_per_point(k, chunk) > MEMORY_SHARE × available_memory()``;
+an axis's values (8 bytes each) are checked against the same share before they are allocated.
 """
 
 from __future__ import annotations
@@ -13,33 +15,32 @@ import os
 import resource
 from pathlib import Path
 
-import numpy as np
-
-from ..core.layout import N_SUMMARY, SUMMARY
-
-#: characters of a point's ``status_reason`` text (numpy ``<U``: 4 bytes each)
-REASON_WIDTH = 120
 #: share of the memory available at the start that the driver may take
 MEMORY_SHARE = 0.5
-#: bytes of the stored summary variables of one point
-STORED_BYTES = sum(np.dtype(f.dtype).itemsize * f.width for f in SUMMARY.fields if f.stored)
-#: bytes per point per dimension of a random design (the design, its coordinate and the sampler's copies)
-DESIGN_BYTES = 32
+#: bytes of one block in the list of blocks: its list slot and tuple (8 + 48) plus 8 per dimension
+#: for the tuple's items and a slice with its two bounds (56 + 2·28) per dimension (sys.getsizeof)
+BLOCK_BYTES, SLICE_BYTES = 56, 120
+#: bytes per point per dimension of a random design: the design's doubles (generated in place); a Latin
+#: hypercube's sampler also holds its permutations and uniforms while it draws
+DESIGN_BYTES = {"random": 8, "lhs": 32}
+#: bytes of one value of a grid axis
+AXIS_VALUE_BYTES = 8
 
 
-def driver_bytes_per_point(design_dims: int = 0) -> int:
-    """Memory the driver holds per point: the summary row (8·N_SUMMARY), the variables and their
-    converted copies (2·STORED_BYTES), ``status_reason`` (4·REASON_WIDTH) with its reference (8),
-    ``completed`` (1), and for a random design 8 (``sample``) + DESIGN_BYTES per dimension."""
-    design = 8 + DESIGN_BYTES * design_dims if design_dims else 0
-    return 8 * N_SUMMARY + 2 * STORED_BYTES + 4 * REASON_WIDTH + 8 + 1 + design
+def driver_bytes_per_point(design_dims: int = 0, chunk: int = 256, design: str = "random") -> float:
+    """Memory the driver holds per point: the list of blocks ((BLOCK_BYTES + SLICE_BYTES·dims) per chunk
+    of ``chunk`` points) and for a random design of ``design_dims`` ranges DESIGN_BYTES[design] per range."""
+    dims = 1 if design_dims else None
+    per_block = BLOCK_BYTES + SLICE_BYTES * (dims or 2)   # a grid: counted as 2-D (more dimensions: fewer points)
+    return per_block / max(1, chunk) + (DESIGN_BYTES[design] * design_dims if design_dims else 0)
 
 
-def formula_text(design_dims: int = 0) -> str:
+def formula_text(design_dims: int = 0, chunk: int = 256, design: str = "random") -> str:
     """The per-point figure as the error and the README write it."""
-    text = f"8·{N_SUMMARY} (summary row) + 2·{STORED_BYTES} (variables) + 4·{REASON_WIDTH} + 8 (status_reason) + 1"
+    dims = 1 if design_dims else 2
+    text = f"({BLOCK_BYTES} + {SLICE_BYTES}·{dims}) / {chunk} (the list of blocks, per chunk of {chunk} points)"
     if design_dims:
-        text += f" + 8 + {DESIGN_BYTES}·{design_dims} (design)"
+        text += f" + {DESIGN_BYTES[design]}·{design_dims} (the {design} design)"
     return text
 
 
@@ -68,14 +69,27 @@ def available_memory() -> int:
     return max(0, min(limits))
 
 
-def max_points(design_dims: int = 0) -> int:
+def max_points(design_dims: int = 0, chunk: int = 256, design: str = "random") -> int:
     """Most points a sweep may have on this machine now."""
-    return int(MEMORY_SHARE * available_memory()) // driver_bytes_per_point(design_dims)
+    return int(MEMORY_SHARE * available_memory() / driver_bytes_per_point(design_dims, chunk, design))
 
 
-def limit_text(design_dims: int = 0) -> str:
+def max_axis_values() -> int:
+    """Most values one grid axis may have (they are allocated before the grid's size is known)."""
+    return int(MEMORY_SHARE * available_memory()) // AXIS_VALUE_BYTES
+
+
+def limit_text(design_dims: int = 0, chunk: int = 256, design: str = "random") -> str:
     """The limit with its derivation, for an error message."""
     share = MEMORY_SHARE * available_memory()
-    return (f"at most {max_points(design_dims):,} points: the driver holds {driver_bytes_per_point(design_dims)} "
-            f"bytes per point ({formula_text(design_dims)}) and may use {MEMORY_SHARE:g} of the memory available "
-            f"({share / 2**30:.1f} GiB)")
+    per_point = driver_bytes_per_point(design_dims, chunk, design)
+    return (f"at most {max_points(design_dims, chunk, design):,} points: the driver holds {per_point:.3g} "
+            f"bytes per point ({formula_text(design_dims, chunk, design)}) and may use {MEMORY_SHARE:g} of the "
+            f"memory available ({share / 2**30:.1f} GiB)")
+
+
+def axis_limit_text() -> str:
+    """The limit of an axis's count, for an error message."""
+    share = MEMORY_SHARE * available_memory()
+    return (f"at most {max_axis_values():,} values per axis: {AXIS_VALUE_BYTES} bytes each, and the driver may "
+            f"use {MEMORY_SHARE:g} of the memory available ({share / 2**30:.1f} GiB)")

@@ -35,11 +35,13 @@ checked that the store is this spec's sweep.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import fcntl
 import itertools
 import json
 import logging
+import math
 import os
 import re
 import shutil
@@ -57,11 +59,10 @@ from .. import __version__
 from ..core.batch import Bodies, default_workers, run_batch
 from ..core.dop853 import SolverStatus
 from ..core.integrator import failure_reason
-from ..core.layout import N_SUMMARY, S_STATUS, SUMMARY
+from ..core.layout import SUMMARY
 from ..core.parameters import ParameterError
 from ..core.summary import DetectorSettings, TailFit, Verdict
 from ..progress import Progress
-from .limits import REASON_WIDTH
 from .spec import SweepSpec
 
 #: the Dataset's summary variables: the summary row's stored fields (scalars, and vectors along ``axis``)
@@ -71,6 +72,12 @@ FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "status": SolverStatus}
 PARTIAL_WRITE = re.compile(r".*\.[0-9a-f]{32}\.partial")
 #: the checksum every array of a store carries (a zarr v2 filter: verified whenever a chunk is read)
 CHECKSUM = {"id": "crc32"}
+#: the compressor of every array (what xarray's zarr v2 writer chose: blosc lz4 with byte shuffle)
+COMPRESSOR = {"id": "blosc", "cname": "lz4", "clevel": 5, "shuffle": 1, "blocksize": 0}
+#: the flag variable of why a solver stopped early
+REASON = "status_reason"
+#: points per chunk of a coordinate (a random design's: written and checked piece by piece)
+COORD_CHUNK = 1 << 20
 #: seconds to wait for a --scheduler to answer
 SCHEDULER_TIMEOUT = 10
 
@@ -90,9 +97,13 @@ class SweepInterrupted(SweepStopped):
     """Ctrl-C (SIGINT): the chunks stored so far are kept."""
 
 
-def _reasons(status: np.ndarray) -> np.ndarray:
-    texts = {int(s): failure_reason(s, None, None) if s != SolverStatus.OK else "" for s in SolverStatus}
-    return np.array([texts[int(s)] for s in status.ravel()], dtype=f"<U{REASON_WIDTH}").reshape(status.shape)
+def reason_attributes() -> dict[str, Any]:
+    """The attributes of ``status_reason``: a CF flag variable (its values are the solver status codes)
+    whose texts are in ``flag_texts``, one per flag value: no per-point strings."""
+    return {"long_name": "why the solver stopped early: flag_texts at the index of flag_values",
+            "units": "1", "flag_values": [int(s) for s in SolverStatus],
+            "flag_meanings": " ".join(s.name.lower() for s in SolverStatus),
+            "flag_texts": [failure_reason(s, None, None) if s != SolverStatus.OK else "" for s in SolverStatus]}
 
 
 def chunk_shape(shape: tuple[int, ...], target: int) -> tuple[int, ...]:
@@ -120,7 +131,7 @@ def block_indices(shape: tuple[int, ...], block: tuple[slice, ...]) -> np.ndarra
 
 def block_bodies(spec: SweepSpec, indices: np.ndarray) -> Bodies:
     """The packed parameters of the points ``indices`` (what a task carries)."""
-    return Bodies.from_parameters([spec.parameters(int(i)) for i in indices])
+    return spec.bodies(indices)
 
 
 def run_bodies(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings,
@@ -129,53 +140,103 @@ def run_bodies(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSe
     return run_batch(bodies, t_end, dt_out, settings, workers=threads)
 
 
-def _block_dataset(spec: SweepSpec, rows: np.ndarray, shape: tuple[int, ...]) -> Any:
-    import xarray as xr
+@dataclasses.dataclass(frozen=True)
+class StoredArray:
+    """One array of a store: its dimensions, shape, Zarr chunks, dtype and attributes."""
 
-    dims = spec.dims
+    name: str
+    dims: tuple[str, ...]
+    shape: tuple[int, ...]
+    chunks: tuple[int, ...]
+    dtype: str
+    attrs: dict[str, Any]
+
+    @property
+    def fill_value(self) -> float | None:
+        """NaN for floats (times without a value), none for integers (as xarray writes them)."""
+        return math.nan if np.dtype(self.dtype).kind == "f" else None
+
+
+def data_arrays(spec: SweepSpec) -> list[StoredArray]:
+    """The data variables of a store of ``spec``: the summary row's stored fields, ``status_reason``
+    and ``completed``."""
+    chunks, _ = _layout(spec)
+    dims, shape = spec.dims, spec.shape
+    coordinates = {} if spec.is_grid else {"coordinates": " ".join(spec.design_names)}
+    arrays = []
+    for field in VARIABLES:
+        attrs = {"units": field.units, "long_name": field.long_name}
+        if field.name in FLAGS:
+            attrs.update(flag_values=[int(v) for v in FLAGS[field.name]],
+                         flag_meanings=" ".join(v.name.lower() for v in FLAGS[field.name]))
+        vector = ((3,) if field.width > 1 else ())
+        arrays.append(StoredArray(field.name, dims + (("axis",) if vector else ()), shape + vector, chunks + vector,
+                                  np.dtype(field.dtype).str, {**attrs, **coordinates}))
+    arrays.append(StoredArray(REASON, dims, shape, chunks, np.dtype("int8").str, {**reason_attributes(),
+                                                                                 **coordinates}))
+    arrays.append(StoredArray("completed", dims, shape, chunks, np.dtype("int8").str,
+                              {"long_name": "1 where the point has been computed", "units": "1", **coordinates}))
+    return arrays
+
+
+def coordinates(spec: SweepSpec) -> dict[str, tuple[str, int, Callable[[int, int], np.ndarray]]]:
+    """Each coordinate's dimension, length and values ``[lo, hi)`` (written and checked piece by piece)."""
+    coords: dict[str, tuple[str, int, Callable[[int, int], np.ndarray]]] = {}
+    if spec.is_grid:
+        for name, values in spec.axes.items():
+            coords[name] = (name, values.size, lambda lo, hi, v=values: v[lo:hi])
+    else:
+        coords["sample"] = ("sample", spec.size, lambda lo, hi: np.arange(lo, hi))
+        for k, name in enumerate(spec.design_names):
+            coords[name] = ("sample", spec.size, lambda lo, hi, k=k: spec.design[lo:hi, k].copy())
+    coords["axis"] = ("axis", 3, lambda lo, hi: np.array([1, 2, 3], dtype="int8")[lo:hi])
+    return coords
+
+
+def _block_values(rows: np.ndarray, shape: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """The data of a block of summary rows, per stored variable (``completed`` excepted)."""
     data = {}
     for field in VARIABLES:
         values = rows[:, SUMMARY.slice(field.name)]
         if field.dtype != "float64":
             values = np.where(np.isnan(values), 0, values)
-        values = values.astype(field.dtype)
-        data[field.name] = ((dims, values.reshape(shape)) if field.width == 1
-                            else ((*dims, "axis"), values.reshape(*shape, field.width)))
-    data["status_reason"] = (dims, _reasons(rows[:, S_STATUS].astype(int)).reshape(shape))
-    return xr.Dataset(data)
+        data[field.name] = values.astype(field.dtype).reshape(shape + ((field.width,) if field.width > 1 else ()))
+    data[REASON] = data["status"]
+    return data
 
 
-def template(spec: SweepSpec) -> Any:
-    """The empty Dataset of a sweep: coordinates, attributes, NaN/zero data."""
+def store_attributes(spec: SweepSpec) -> dict[str, Any]:
+    """The store's (root group's) attributes: its identity and CF conventions."""
+    return {"title": "quasirigid_sim sweep: dissipative Euler equations of a quasi-rigid free body",
+            "quasirigid_sim_version": __version__, "spec": spec_attribute(spec), "t_end": spec.t_end,
+            "dt_out": spec.dt_out, "Conventions": "CF-1.10"}
 
-    shape = spec.shape
-    rows = np.full((spec.size, N_SUMMARY), np.nan)
-    rows[:, S_STATUS] = 0
-    ds = _block_dataset(spec, rows, shape)
-    ds["completed"] = (spec.dims, np.zeros(shape, dtype="int8"))
-    ds["completed"].attrs.update(long_name="1 where the point has been computed", units="1")
-    for field in VARIABLES:
-        ds[field.name].attrs.update(units=field.units, long_name=field.long_name)
-    ds["status_reason"].attrs.update(long_name="why the solver stopped early (empty if status = 0)")
-    for name, enum_type in FLAGS.items():
-        ds[name].attrs.update(flag_values=np.array([int(v) for v in enum_type], dtype="int8"),
-                              flag_meanings=" ".join(v.name.lower() for v in enum_type))
-    if spec.is_grid:
-        for name, values in spec.axes.items():
-            ds = ds.assign_coords({name: (name, values)})
-    else:
-        ds = ds.assign_coords(sample=("sample", np.arange(spec.size)))
-        for k, name in enumerate(spec.design_names):
-            ds = ds.assign_coords({name: ("sample", spec.design[:, k])})
-    ds = ds.assign_coords(axis=("axis", np.array([1, 2, 3], dtype="int8")))
-    ds.attrs.update(
-        title="quasirigid_sim sweep: dissipative Euler equations of a quasi-rigid free body",
-        quasirigid_sim_version=__version__,
-        spec=spec_attribute(spec),
-        t_end=spec.t_end, dt_out=spec.dt_out,
-        Conventions="CF-1.10",
-    )
-    return ds
+
+def _write_template(spec: SweepSpec, path: Path) -> None:
+    """Metadata and coordinates only (the data chunks come with the blocks): memory O(COORD_CHUNK)."""
+    import zarr
+
+    group = zarr.open_group(path, mode="w-", zarr_format=2, attributes=store_attributes(spec))
+    for array in data_arrays(spec):
+        _create(group, array.name, array.shape, array.chunks, array.dtype, array.fill_value,
+                {**array.attrs, "_ARRAY_DIMENSIONS": list(array.dims)})
+    for name, (dim, size, values) in coordinates(spec).items():
+        piece = min(size, COORD_CHUNK)
+        sample = values(0, min(size, 1))
+        stored = _create(group, name, (size,), (piece,), sample.dtype.str, math.nan if sample.dtype.kind == "f"
+                         else None, {"_ARRAY_DIMENSIONS": [dim]})
+        for lo in range(0, size, piece):
+            stored[lo:lo + piece] = values(lo, min(lo + piece, size))
+    zarr.consolidate_metadata(path, zarr_format=2)
+
+
+def _create(group: Any, name: str, shape: tuple[int, ...], chunks: tuple[int, ...], dtype: str,
+            fill_value: float | None, attrs: dict[str, Any]) -> Any:
+    import numcodecs
+
+    return group.create_array(name, shape=shape, chunks=chunks, dtype=dtype, fill_value=fill_value,
+                              filters=[_crc32()], compressors=numcodecs.get_codec(COMPRESSOR), attributes=attrs,
+                              chunk_key_encoding={"name": "v2", "separator": "."})
 
 
 def _jsonable(value: Any) -> Any:
@@ -213,21 +274,13 @@ def _remove_abandoned_creations(out: Path) -> None:
 
 
 def create_store(spec: SweepSpec, out: Path) -> None:
-    """Write the template (metadata and coordinates) of a new store, whole or not at all.
+    """Write the template (metadata and coordinates only) of a new store, whole or not at all.
 
     Written into a hidden sibling under an exclusive lock, consolidated, then renamed to ``out``:
     a crash (SIGKILL, a full disk) at any stage leaves no ``out``.
     """
     out = Path(out)
     _remove_abandoned_creations(out)
-    ds = template(spec)
-    chunks, _ = _layout(spec)
-    encoding = {}
-    for name, var in ds.variables.items():
-        if name in ds.data_vars:
-            encoding[name] = {"chunks": chunks + ((3,) if "axis" in var.dims else ()), "filters": [_crc32()]}
-        else:
-            encoding[name] = {"filters": [_crc32()]}
     tmp = out.parent / f".{out.name}.{uuid.uuid4().hex}.creating"
     try:
         tmp.mkdir()
@@ -236,7 +289,7 @@ def create_store(spec: SweepSpec, out: Path) -> None:
         raise ParameterError("out", str(out), f"a path where the store can be written ({err.strerror})") from None
     try:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        ds.to_zarr(tmp, mode="w-", compute=True, encoding=encoding, zarr_format=2, consolidated=True)
+        _write_template(spec, tmp)
         os.rename(tmp, out)
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -286,15 +339,7 @@ def _not_a_store(out: Path, why: str) -> ParameterError:
 
 def _expected_arrays(spec: SweepSpec) -> dict[str, tuple[tuple[int, ...], tuple[int, ...], str]]:
     """Shape, chunks and dtype of every data array a store of ``spec`` has."""
-    chunks, _ = _layout(spec)
-    arrays = {}
-    for field in VARIABLES:
-        vector = field.width > 1
-        arrays[field.name] = (spec.shape + ((3,) if vector else ()), chunks + ((3,) if vector else ()),
-                              np.dtype(field.dtype).str)
-    arrays["status_reason"] = (spec.shape, chunks, np.dtype(f"<U{REASON_WIDTH}").str)
-    arrays["completed"] = (spec.shape, chunks, np.dtype("int8").str)
-    return arrays
+    return {a.name: (a.shape, a.chunks, a.dtype) for a in data_arrays(spec)}
 
 
 class _ChunkReader:
@@ -377,20 +422,22 @@ def _pending(spec: SweepSpec, out: Path) -> list[tuple[slice, ...]]:
 
 
 def _repair_coordinates(spec: SweepSpec, out: Path) -> int:
-    """Rewrite any coordinate of a checked store that is not the spec's (damaged); returns how many."""
+    """Rewrite any coordinate of a checked store that is not the spec's (damaged), chunk by chunk;
+    returns how many coordinates were repaired."""
     import zarr
 
-    coords = dict(spec.axes) if spec.is_grid else {"sample": np.arange(spec.size),
-                                                   **{n: spec.design[:, k] for k, n in enumerate(spec.design_names)}}
-    coords["axis"] = np.array([1, 2, 3], dtype="int8")
     repaired = 0
-    for name, values in coords.items():
+    for name, (_, size, values) in coordinates(spec).items():
         reader = _ChunkReader(out, name)
-        stored = [reader.read((k,)) for k in range(-(-values.size // reader.chunks[0]))]
-        whole = None if any(c is None for c in stored) else np.concatenate(stored)[:values.size]
-        if whole is None or not np.array_equal(whole, values.astype(reader.dtype)):
-            zarr.open_array(out / name, mode="r+", zarr_format=2)[:] = values
-            repaired += 1
+        piece = reader.chunks[0]
+        damaged = False
+        for k in range(-(-size // piece)):
+            lo, hi = k * piece, min((k + 1) * piece, size)
+            stored, wanted = reader.read((k,)), values(lo, hi).astype(reader.dtype)
+            if stored is None or not np.array_equal(stored[:hi - lo], wanted):
+                zarr.open_array(out / name, mode="r+", zarr_format=2)[lo:hi] = wanted
+                damaged = True
+        repaired += damaged
     return repaired
 
 
@@ -405,16 +452,23 @@ def remove_partial_writes(out: Path) -> int:
     return len(debris)
 
 
-def _write_block(spec: SweepSpec, out: Path, block: tuple[slice, ...], rows: np.ndarray) -> None:
-    import xarray as xr
+class _BlockWriter:
+    """Writes blocks into a store: xarray's region pattern on the store's zarr arrays, opened once."""
 
-    shape = tuple(s.stop - s.start for s in block)
-    region = dict(zip(spec.dims, block, strict=True))
-    # every chunk written, fill values too: a chunk missing from a completed block is then damage
-    _block_dataset(spec, rows, shape).to_zarr(out, region=region, mode="r+", consolidated=False,
-                                              write_empty_chunks=True)
-    done = xr.Dataset({"completed": (spec.dims, np.ones(shape, dtype="int8"))})
-    done.to_zarr(out, region=region, mode="r+", consolidated=False, write_empty_chunks=True)
+    def __init__(self, spec: SweepSpec, out: Path) -> None:
+        import zarr
+
+        # every chunk written, fill values too: a chunk missing from a completed block is then damage
+        # (an array takes the setting when it is opened)
+        with zarr.config.set({"array.write_empty_chunks": True}):
+            self.arrays = {a.name: zarr.open_array(out / a.name, mode="r+", zarr_format=2)
+                           for a in data_arrays(spec)}
+
+    def write(self, block: tuple[slice, ...], rows: np.ndarray) -> None:
+        shape = tuple(s.stop - s.start for s in block)
+        for name, values in _block_values(rows, shape).items():   # the data first, then the flags
+            self.arrays[name][block] = values
+        self.arrays["completed"][block] = np.ones(shape, dtype="int8")
 
 
 @contextlib.contextmanager
@@ -435,9 +489,36 @@ def _sigint_deferred() -> Iterator[None]:
 
 def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
                    ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
-    for block in pending:   # each block on every local core
-        yield block, run_bodies(block_bodies(spec, block_indices(spec.shape, block)), spec.t_end, spec.dt_out,
-                                spec.settings)
+    """Results as they finish, on threads of this process: one chunk per core at a time (all cores on
+    each chunk when there are fewer chunks than cores), the next chunks running while the driver packs
+    and writes (no core idles between chunks); at most two chunks per thread in flight (memory O(chunk))."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    cores = default_workers()
+    threads = 1 if len(pending) >= cores else cores
+    slots = max(1, cores // threads)
+    pool = ThreadPoolExecutor(slots, thread_name_prefix="sweep")
+    todo = iter(pending)
+    running: dict[Any, tuple[slice, ...]] = {}
+
+    def submit() -> None:
+        block = next(todo, None)
+        if block is not None:
+            bodies = block_bodies(spec, block_indices(spec.shape, block))
+            running[pool.submit(run_bodies, bodies, spec.t_end, spec.dt_out, spec.settings, threads)] = block
+
+    try:
+        for _ in range(2 * slots):
+            submit()
+        while running:
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                block = running.pop(fut)
+                rows = fut.result()
+                submit()
+                yield block, rows
+    finally:   # chunks not started are dropped; a running one ends within its chunk's time
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
@@ -550,12 +631,13 @@ def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], c
     """Run and store the pending blocks; ``done`` counts what is stored (chunks, points)."""
     bar = Progress(sum(_points(b) for b in pending), "points", progress)
     results = _dask_results(spec, pending, client) if client is not None else _local_results(spec, pending)
+    writer = _BlockWriter(spec, out)
     try:
         with contextlib.closing(results):   # its futures cancelled here, while the client is open
             for block, rows in results:
                 try:
                     with _sigint_deferred():
-                        _write_block(spec, out, block, rows)
+                        writer.write(block, rows)
                 except OSError as err:
                     raise SweepStopped(f"writing a chunk failed ({err.strerror or err})", out, done["chunks"],
                                        len(pending), done["points"]) from None

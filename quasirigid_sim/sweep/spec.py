@@ -23,12 +23,14 @@ import itertools
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..core.config import NODE_KEYS, ConfigError, preset_dir, read_parameter_file, read_yaml, split_parameters
 from ..core.parameters import (
+    DEFAULT_DT_OUT,
+    DEFAULT_T_END,
     S_NORM_RANGE,
     ParameterError,
     SimParameters,
@@ -38,9 +40,11 @@ from ..core.parameters import (
     range_text,
     rest_moments_of_box,
 )
-from ..core.run import DEFAULT_DT_OUT, DEFAULT_T_END, sample_count
-from ..core.summary import DetectorSettings
-from .limits import limit_text, max_points
+from .limits import axis_limit_text, limit_text, max_axis_values, max_points
+
+if TYPE_CHECKING:   # the compiled core loads when a spec is parsed, not when the CLI starts
+    from ..core.batch import Bodies
+    from ..core.summary import DetectorSettings
 
 PER_AXIS = ("d", "gamma", "sigma", "rest_moments", "box_sides")
 SCALARS = ("d", "gamma", "sigma", "mass", "rtol", "atol", "angular_momentum_norm", "tilt")
@@ -98,9 +102,13 @@ def _axis_values(name: str, value: Any) -> np.ndarray:
         if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
             start, stop = _number(key, args[0]), _number(key, args[1])
             count = _integer(f"{key}.{kind}", args[2], 1, "[start, stop, count] with an integer count ≥ 1")
-            if count > max_points():
-                raise SpecError("axes", limit_text(), count)
-            return (np.linspace if kind == "linspace" else np.logspace)(start, stop, count)
+            if count > max_axis_values():
+                raise SpecError(f"{key}.{kind}", axis_limit_text(), count)
+            with np.errstate(over="ignore"):   # refused below
+                values = (np.linspace if kind == "linspace" else np.logspace)(start, stop, count)
+            if not np.isfinite(values).all():
+                raise SpecError(f"{key}.{kind}", "exponents whose powers of ten are finite doubles", args)
+            return values
     raise SpecError(key, "a list of numbers, or {linspace: [start, stop, count]} or "
                     "{logspace: [start_exponent, stop_exponent, count]}", value)
 
@@ -152,6 +160,79 @@ class SweepSpec:
     def parameters(self, flat: int) -> SimParameters:
         """The validated parameters of point ``flat``."""
         return point_parameters(self.base_values, self.base, self.point(flat))
+
+    def values(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+        """The swept values of the points ``indices`` (flat), one array per swept name."""
+        if self.is_grid:
+            index = np.unravel_index(indices, self.shape)
+            return {name: values[i] for (name, values), i in zip(self.axes.items(), index, strict=True)}
+        return {name: self.design[indices, k] for k, name in enumerate(self.design_names)}
+
+    def bodies(self, indices: np.ndarray) -> Bodies:
+        """The packed parameters of the points ``indices`` (flat): what a task carries.
+
+        Equal, bit for bit, to ``Bodies.from_parameters([self.parameters(i) for i in indices],
+        streams=indices)`` (tested). Without thermal noise and with every swept name one that sets
+        a packed value directly (:data:`COLUMN_NAMES`), the block is packed as arrays (the spec's
+        ranges were validated once, at parsing); otherwise point by point, each one validated.
+        """
+        from ..core.batch import Bodies
+
+        indices = np.asarray(indices, dtype=np.int64)
+        base = self.base
+        if base.temperature > 0 or base.adiabatic or not set(self.dims if self.is_grid else self.design_names
+                                                              ) <= set(COLUMN_NAMES):
+            return Bodies.from_parameters([self.parameters(int(i)) for i in indices], streams=indices)
+        return _column_bodies(base, self.values(indices), indices)
+
+
+#: swept names whose points are packed as arrays (:meth:`SweepSpec.bodies`): each sets packed values
+#: directly, the same whatever the base's other keys (``mass`` and ``box_sides*`` change the rest moments
+#: through the base's mass or box: point by point)
+COLUMN_NAMES = ("d", "gamma", "sigma", "rtol", "atol", "angular_momentum_norm", "tilt",
+                *(f"{k}{i}" for k in ("d", "gamma", "sigma", "rest_moments") for i in (1, 2, 3)))
+
+
+def _column_bodies(base: SimParameters, swept: Mapping[str, np.ndarray], indices: np.ndarray) -> Bodies:
+    """Bodies of a block of deterministic points, packed as arrays by the core's row functions from the
+    base's fields with the swept columns applied, as :func:`point_parameters` applies them one by one."""
+    from ..core.batch import Bodies
+    from ..core.equations import initial_states, pack_parameter_rows, pack_parameters, quaternion_from_rotvec
+    from ..core.layout import P_HEAT_CAPACITY, P_NOISE, P_SDE_DT, P_TEMPERATURE, P_WELL
+    from ..core.rng import stream_key_rows
+
+    n = indices.size
+    fields = {"d": base.d, "gamma": base.gamma, "sigma": base.sigma, "rest_moments": base.rest_moments,
+              "angular_momentum": base.angular_momentum, "rtol": base.rtol, "atol": base.atol}
+    fields = {k: np.broadcast_to(v, (n, 3) if np.ndim(v) else (n,)).copy() for k, v in fields.items()}
+    rotvec = None
+    for name, column in swept.items():
+        if name in ("d", "gamma", "sigma"):
+            fields[name][:] = column[:, None]
+        elif name[:-1] in PER_AXIS and name[-1] in "123":
+            fields[name[:-1]][:, int(name[-1]) - 1] = column
+        elif name == "angular_momentum_norm":
+            s = base.angular_momentum
+            fields["angular_momentum"] = s / np.linalg.norm(s) * column[:, None]
+        elif name == "tilt":
+            rotvec = column
+        else:
+            fields[name][:] = column
+    if rotvec is None:
+        quaternions = quaternion_from_rotvec(base.initial_rotvec)
+    else:   # the core's own rotation, once per distinct tilt (a grid has few)
+        tilts, where = np.unique(rotvec, return_inverse=True)
+        quaternions = np.array([quaternion_from_rotvec(np.array([math.pi / 2, 0.0, t])) for t in tilts])[where]
+    given = base.initial_moments is not None and not base.rigid   # else M(0) = each point's rest moments
+    start = base.start_moments if given else fields["rest_moments"]
+    y0 = initial_states(np.broadcast_to(quaternions, (n, 4)), np.broadcast_to(start, (n, 3)),
+                        base.start_dilational_momentum)
+    row = pack_parameters(base)   # no point has thermal noise: the thermal values are the base's
+    packed = pack_parameter_rows(
+        n, d=fields["d"], gamma=fields["gamma"], sigma=fields["sigma"], rest_moments=fields["rest_moments"],
+        angular_momentum=fields["angular_momentum"], rigid=base.rigid, temperature=row[P_TEMPERATURE],
+        heat_capacity=row[P_HEAT_CAPACITY], noise=row[P_NOISE], sde_step=row[P_SDE_DT], well=row[P_WELL])
+    return Bodies(y0, packed, fields["rtol"], fields["atol"], stream_key_rows(base.seed, indices, 0))
 
 
 def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
@@ -237,6 +318,8 @@ def _base(raw: Any, folder: Path | None) -> tuple[dict[str, Any], float, float]:
                  "box_sides": "rest_moments"}.get(key)
         values.pop(other, None)
     values.update(raw)
+    from ..core.run import sample_count
+
     t_end = _number("base.t_end", values.pop("t_end", DEFAULT_T_END))
     dt_out = _number("base.dt_out", values.pop("dt_out", DEFAULT_DT_OUT))
     try:
@@ -263,6 +346,8 @@ def _threshold(key: str, value: Any) -> float:
 
 
 def _settings(raw: Any) -> DetectorSettings:
+    from ..core.summary import DetectorSettings
+
     if raw is None:
         return DetectorSettings()
     if not isinstance(raw, Mapping):
@@ -340,13 +425,16 @@ def parse_spec(raw: Any, folder: str | Path | None = None) -> SweepSpec:
         for name, value in raw["axes"].items():
             axes[name] = _axis_values(name, value)
         size = math.prod(v.size for v in axes.values())
-        if size > max_points():
-            raise SpecError("axes", limit_text(), " × ".join(str(v.size) for v in axes.values()))
-        for name, values in axes.items():   # each value on its own, over the base
-            for v in values:
+        if size > max_points(0, chunk):
+            raise SpecError("axes", limit_text(0, chunk), " × ".join(str(v.size) for v in axes.values()))
+        # each value on its own over the base: without thermal noise every swept name's allowed values are
+        # an interval (a bound or two), so an axis is valid if its extremes are; with noise, every value
+        extremes = not (base.temperature > 0 or base.adiabatic)
+        for name, values in axes.items():
+            for v in (values.min(), values.max()) if extremes else values:
                 _validate_point(base_values, base, {name: float(v)}, f"axes.{name}")
     else:
-        design, names = _design(raw["samples"], base_values, base)
+        design, names = _design(raw["samples"], base_values, base, chunk)
     source = {**dict(raw), "base": {**base_values, "t_end": t_end, "dt_out": dt_out}}
     return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, source)
 
@@ -361,7 +449,8 @@ def _validate_point(base_values: Mapping[str, Any], base: SimParameters, swept: 
         raise SpecError(key, f"values for which {err.name} is {err.allowed}", list(swept.values())) from None
 
 
-def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tuple[np.ndarray, tuple[str, ...]]:
+def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters,
+            chunk: int) -> tuple[np.ndarray, tuple[str, ...]]:
     if not isinstance(raw, Mapping):
         raise SpecError("samples", "{n: COUNT, seed: INT, design: lhs | random, ranges: {name: [low, high]}}", raw)
     for key in raw:
@@ -369,12 +458,13 @@ def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tu
             raise SpecError(f"samples.{key}", "one of n, seed, design, ranges")
     n = _integer("samples.n", raw.get("n"), 1)
     ranges = raw.get("ranges")
-    if n > max_points(len(ranges) if isinstance(ranges, Mapping) else 1):
-        raise SpecError("samples.n", limit_text(len(ranges) if isinstance(ranges, Mapping) else 1), n)
-    seed = _integer("samples.seed", raw.get("seed", 0), 0)
     kind = raw.get("design", "lhs")
     if kind not in DESIGNS:
         raise SpecError("samples.design", " | ".join(DESIGNS), kind)
+    dims = len(ranges) if isinstance(ranges, Mapping) else 1
+    if n > max_points(dims, chunk, kind):
+        raise SpecError("samples.n", limit_text(dims, chunk, kind), n)
+    seed = _integer("samples.seed", raw.get("seed", 0), 0)
     if not isinstance(ranges, Mapping) or not ranges:
         raise SpecError("samples.ranges", "a mapping {parameter: [low, high]}", ranges)
     names = tuple(_check_axis_name(f"samples.ranges.{k}", k) for k in ranges)
@@ -393,12 +483,14 @@ def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters) -> tu
     if kind == "lhs":
         from scipy.stats import qmc
 
-        unit = qmc.LatinHypercube(d=len(names), seed=np.random.default_rng(seed)).random(n)
+        design = qmc.LatinHypercube(d=len(names), seed=np.random.default_rng(seed)).random(n)
     else:
-        unit = np.random.default_rng(seed).random((n, len(names)))
+        design = np.random.default_rng(seed).random((n, len(names)))
     lo = np.array([b[0] for b in bounds])
     hi = np.array([b[1] for b in bounds])
-    return lo + unit * (hi - lo), names
+    design *= hi - lo   # in place: lo + unit·(hi − lo) without a copy of the design (the same doubles)
+    design += lo
+    return design, names
 
 
 def load_spec(path: str | Path) -> SweepSpec:

@@ -1,0 +1,79 @@
+"""Issue 15 parts 3-4: a lean sweep process and a driver whose memory is O(chunk).
+
+The figures (start-up, µs per point, peak RSS) are measured in benchmarks/bench_sweep.py; these tests
+hold what the figures rest on: the packed blocks equal the per-point parameters bit for bit, the CLI
+starts without the compiled core, and the template holds no data.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from quasirigid_sim.core.batch import Bodies
+from quasirigid_sim.sweep import parse_spec
+from quasirigid_sim.sweep.runner import create_store, data_arrays
+from quasirigid_sim.sweep.spec import COLUMN_NAMES
+
+SPECS = {
+    "grid d gamma tilt": {"base": {"preset": "case_e", "t_end": 1},
+                          "axes": {"d": [0, 0.1, 0.3], "gamma": [0.0, 0.5], "tilt": [0.01, 0.2]}},
+    "components, |S|": {"base": {"preset": "case_b", "t_end": 1},
+                        "axes": {"d2": [0, 0.1], "sigma3": [0.05, 0.2], "rest_moments1": [0.05, 0.06],
+                                 "angular_momentum_norm": [1, 3.5]}},
+    "rigid, tolerances": {"base": {"model": "euler", "t_end": 1},
+                          "axes": {"rest_moments2": [0.2, 0.3], "rtol": [1e-9, 1e-8], "atol": [1e-12, 1e-11]}},
+    "given M(0), Π(0)": {"base": {"initial_moments": [0.07, 0.26, 1.01], "initial_dilational_momentum": [0.01, 0, 0],
+                                  "t_end": 1}, "axes": {"rest_moments2": [0.2, 0.3], "gamma1": [0.1, 0.2]}},
+    "random design": {"base": {"t_end": 1}, "samples": {"n": 400, "seed": 3, "design": "random", "ranges": {
+        "d": [0.02, 0.4], "gamma": [0, 0.5], "tilt": [0.001, 0.3], "sigma1": [0.05, 0.2], "atol": [1e-13, 1e-11]}}},
+    "mass and box (per point)": {"base": {"t_end": 1},
+                                 "samples": {"n": 40, "seed": 3, "ranges": {"mass": [0.5, 2], "box_sides1": [0.5, 1]}}},
+    "thermal base (per point)": {"base": {"t_end": 1, "temperature": 0.01},
+                                 "samples": {"n": 20, "seed": 3, "ranges": {"d": [0.1, 0.2]}}},
+}
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_a_block_packed_as_arrays_is_the_per_point_parameters_bit_for_bit(name):
+    spec = parse_spec(SPECS[name])
+    indices = np.random.default_rng(5).permutation(spec.size)[:300]   # any order, any subset
+    packed = spec.bodies(indices)
+    single = Bodies.from_parameters([spec.parameters(int(i)) for i in indices], streams=indices)
+    for key in ("y0", "packed", "rtol", "atol", "keys"):
+        got, want = getattr(packed, key), getattr(single, key)
+        assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True), (name, key)
+    # the array path is the one taken for the names it covers, and only without thermal noise
+    names = set(spec.dims if spec.is_grid else spec.design_names)
+    assert (names <= set(COLUMN_NAMES) and spec.base.temperature == 0) == ("per point" not in name)
+
+
+def test_the_cli_starts_without_the_compiled_core_or_the_store_libraries():
+    probe = ("import contextlib, io, json, sys\n"
+             "from quasirigid_sim.cli import main\n"
+             "with contextlib.redirect_stdout(io.StringIO()) as text:\n"
+             "    try:\n        main(['--help'])\n    except SystemExit:\n        pass\n"
+             "heavy = ('numba', 'xarray', 'zarr', 'dask', 'scipy', 'pandas', 'quasirigid_sim.core.batch')\n"
+             "print(json.dumps([sorted(m for m in sys.modules if m.split('.')[0] in heavy or m in heavy),\n"
+             "                  'sweep' in text.getvalue()]))\n")
+    loaded, helped = json.loads(subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                                               check=True).stdout)
+    assert helped and loaded == []
+
+
+def test_the_template_is_metadata_and_coordinates_only(tmp_path):
+    spec = parse_spec({"base": {"t_end": 0.1}, "chunk": 1000,
+                       "samples": {"n": 300_000, "seed": 1, "design": "random", "ranges": {"d": [0, 0.4]}}})
+    out = tmp_path / "s.zarr"
+    create_store(spec, out)
+    for array in data_arrays(spec):   # no data chunk written: .zarray and .zattrs only
+        assert sorted(p.name for p in (out / array.name).iterdir()) == [".zarray", ".zattrs"], array.name
+    ds = xr.open_zarr(out)
+    assert np.array_equal(ds["d"].values, spec.design[:, 0]) and np.array_equal(ds["sample"], np.arange(spec.size))
+    assert ds["d"].encoding["chunks"] == (spec.size,) and ds["verdict"].encoding["chunks"] == (1000,)
+    assert np.isnan(ds["K_rot"][:5]).all() and (ds["completed"][:5] == 0).all()
