@@ -9,11 +9,21 @@
    every core vs a Python loop over the single-run core (simulate + analyse)
    vs a loop of plain solve_ivp(DOP853) on a subset, extrapolated
    [batched ≥ 1.8× the loop, ≥ 300 runs/s].
-2. Peak RSS of a 10⁵-point sweep to Zarr (t_end 20: memory per body does not
-   depend on t_end; a child process, so the figure is its own) [< 1 GB].
-3. 10⁴ points: local run vs a 2-worker Dask LocalCluster [within 15 %].
+2. Start-up: `quasirigid-sim --help` beside `python -c pass` and `import numpy`
+   [< 0.3 s], and a whole 1-point sweep process [< 1 s]; best and median of repeats.
+3. Whole process: `quasirigid-sim sweep` on issue 15's box as a 3000-point random design
+   (t_end 300) against the in-process run_batch of the same bodies on every core, alternated
+   [≥ 90 %, start-up included].
+4. Per-point overhead: a random design at t_end 0.1 (a few steps per body), the whole
+   run_sweep (parse, pack, run, write) against run_batch alone on the same bodies [≤ 10 µs
+   per point].
+5. 10⁷ points of a random design at t_end 0.1 (child processes, so the figures are their own):
+   the driver's peak RSS locally, and the driver's and each worker's on a 2-worker
+   LocalCluster [≤ 500 MB each]; time per point.
+6. 10⁶ points at t_end 0.1: local vs a 2-worker Dask LocalCluster, cluster start included,
+   alternated [within 10 %].
 
-    .venv/bin/python benchmarks/bench_sweep.py [--quick]
+    .venv/bin/python benchmarks/bench_sweep.py [--quick] [--only 2,3,...]
 """
 
 from __future__ import annotations
@@ -22,6 +32,7 @@ import argparse
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -142,55 +153,172 @@ def bench_throughput(n: int, t_end: float) -> None:
     print(f"    loop of solve_ivp:     {plain:8.1f} s  (3 runs, extrapolated)  batched/solve_ivp = {plain / batched:.0f}x")
 
 
+BIN = Path(sys.executable).parent
+#: the issue's box (d ~ U[0.02, 0.4], γ ~ U[0, 0.5], case (e)) as a random design
+BOX = {"d": [0.02, 0.4], "gamma": [0.0, 0.5]}
+
+
+def _design(n: int, t_end: float, chunk: int, seed: int = 3) -> dict:
+    return {"base": {"preset": "case_e", "t_end": t_end}, "chunk": chunk,
+            "samples": {"n": n, "seed": seed, "design": "random", "ranges": BOX}}
+
+
+def _wall(argv: list[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(argv, check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def bench_startup(reps: int) -> None:
+    """[2] --help and a 1-point sweep, each a fresh process."""
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "one.yaml"
+        spec.write_text(json.dumps(_design(1, 1.0, 1)))
+        _wall([str(BIN / "quasirigid-sim"), "sweep", str(spec), "--out", f"{tmp}/warm.zarr", "--no-progress"])
+        times: dict[str, list[float]] = {}
+        for k in range(reps):
+            for key, argv in (("python -c pass", [py, "-c", "pass"]), ("python -c 'import numpy'", [py, "-c", "import numpy"]),
+                              ("quasirigid-sim --help", [str(BIN / "quasirigid-sim"), "--help"]),
+                              ("quasirigid-sim sweep (1 point)", [str(BIN / "quasirigid-sim"), "sweep", str(spec), "--out",
+                                                                  f"{tmp}/one{k}.zarr", "--no-progress"])):
+                times.setdefault(key, []).append(_wall(argv))
+    print(f"[2] start-up, {reps} fresh processes each, best / median; load average {os.getloadavg()[0]:.1f}")
+    for key, target in (("python -c pass", ""), ("python -c 'import numpy'", ""), ("quasirigid-sim --help", "[< 0.3 s]"),
+                        ("quasirigid-sim sweep (1 point)", "[< 1 s]")):
+        print(f"    {key:32s} {min(times[key]):6.3f} s / {np.median(times[key]):6.3f} s   {target}")
+
+
+def bench_whole_process(n: int, reps: int, t_end: float = 300.0) -> None:
+    """[3] the CLI's sweep against run_batch of the same bodies in this process."""
+    raw = _design(n, t_end, 256)
+    spec = parse_spec(raw)
+    bodies = spec.bodies(np.arange(spec.size))
+    run_batch(bodies.subset(np.arange(16)), 2.0, spec.dt_out)
+    inproc, cli = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "spec.yaml"
+        path.write_text(json.dumps(raw))
+        for k in range(reps):
+            start = time.perf_counter()
+            run_batch(bodies, spec.t_end, spec.dt_out, spec.settings)
+            inproc.append(time.perf_counter() - start)
+            cli.append(_wall([str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", f"{tmp}/s{k}.zarr",
+                              "--no-progress"]))
+    ratio = np.array(inproc) / np.array(cli)
+    print(f"[3] whole process: {n} points (issue 15's box, random design), t_end {t_end:g}, {default_workers()} cores, "
+          f"chunk 256, {reps} alternated repetitions")
+    print(f"    run_batch in process   {n / np.median(inproc):7.0f} runs/s   ({_spread(inproc)} s)")
+    print(f"    quasirigid-sim sweep   {n / np.median(cli):7.0f} runs/s   ({_spread(cli)} s, start-up and writes "
+          "included)")
+    print(f"    sweep / run_batch      {_spread(list(ratio))}   [≥ 0.9]")
+
+
+def bench_overhead(n: int, reps: int, chunk: int = 50_000) -> None:
+    """[4] µs per point of a t_end 0.1 sweep, and of run_batch alone on the same bodies."""
+    raw = _design(n, 0.1, chunk)
+    spec = parse_spec(raw)
+    run_batch(spec.bodies(np.arange(16)), 0.1, spec.dt_out)
+    whole, kernel, pack = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(reps):
+            start = time.perf_counter()
+            run_sweep(parse_spec(raw), Path(tmp) / f"s{k}.zarr", progress=False)
+            whole.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            bodies = spec.bodies(np.arange(spec.size))
+            pack.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            run_batch(bodies, spec.t_end, spec.dt_out, spec.settings)
+            kernel.append(time.perf_counter() - start)
+    us = 1e6 / n
+    print(f"[4] per-point overhead: {n} points of a random design, t_end 0.1 (dt_out 0.05), chunk {chunk}, "
+          f"{default_workers()} cores, {reps} alternated repetitions, µs per point (wall)")
+    print(f"    run_sweep (parse, pack, run, write)   {_spread([w * us for w in whole])}   [≤ 10]")
+    print(f"    run_batch alone (the same bodies)     {_spread([w * us for w in kernel])}")
+    print(f"    packing the bodies (spec.bodies)      {_spread([w * us for w in pack])}")
+    print(f"    sweep less run_batch                  {_spread([(w - k) * us for w, k in zip(whole, kernel, strict=True)])}")
+
+
 RSS_CHILD = """
 import json, resource, sys, time
 from quasirigid_sim.sweep import parse_spec, run_sweep
-spec = parse_spec(json.loads(sys.argv[1]))
+from quasirigid_sim.sweep.runner import local_cluster
+def peak():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 start = time.perf_counter()
-run_sweep(spec, sys.argv[2], progress=False)
-print(json.dumps({"seconds": time.perf_counter() - start,
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+spec = parse_spec(json.loads(sys.argv[1]))
+if sys.argv[3] == "dask":
+    from dask.distributed import Client
+    cluster = local_cluster(2)
+    client = Client(cluster)
+    t0 = time.perf_counter()
+    run_sweep(spec, sys.argv[2], client=client, progress=False)
+    seconds = time.perf_counter() - t0
+    workers = sorted(client.run(peak).values())
+    client.close(); cluster.close()
+else:
+    t0 = time.perf_counter()
+    run_sweep(spec, sys.argv[2], progress=False)
+    seconds, workers = time.perf_counter() - t0, []
+print(json.dumps({"seconds": seconds, "total": time.perf_counter() - start, "driver_mb": peak(),
+                  "workers_mb": workers}))
 """
 
 
-def bench_memory(n: int) -> None:
-    side = int(round(np.sqrt(n)))
-    spec = {"base": {"preset": "case_e", "t_end": 20.0}, "chunk": 2048,
-            "axes": {"d": np.linspace(0.0, 0.4, side).tolist(), "gamma": np.linspace(0.0, 0.5, side).tolist()}}
-    with tempfile.TemporaryDirectory() as tmp:
-        out = subprocess.run([sys.executable, "-c", RSS_CHILD, json.dumps(spec), f"{tmp}/big.zarr"],
-                             capture_output=True, text=True, check=True)
-        figures = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"[2] {side * side} points to Zarr (t_end 20): peak RSS {figures['peak_rss_mb']:.0f} MB "
-          f"in {figures['seconds']:.1f} s")
+def _child(raw: dict, out: str, mode: str) -> dict:
+    done = subprocess.run([sys.executable, "-c", RSS_CHILD, json.dumps(raw), out, mode], capture_output=True,
+                          text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def bench_dask(n: int, t_end: float) -> None:
-    side = int(round(np.sqrt(n)))
-    spec = parse_spec({"base": {"preset": "case_e", "t_end": t_end}, "chunk": 250,
-                       "axes": {"d": np.linspace(0.02, 0.4, side).tolist(),
-                                "gamma": np.linspace(0.0, 0.5, side).tolist()}})
+def bench_memory(n: int, chunk: int = 50_000) -> None:
+    """[5] peak RSS of the driver (and the workers) for n points at t_end 0.1."""
+    raw = _design(n, 0.1, chunk)
     with tempfile.TemporaryDirectory() as tmp:
-        local = run_sweep(spec, Path(tmp) / "local.zarr", progress=False)["seconds"]
-        dask = run_sweep(spec, Path(tmp) / "dask.zarr", workers=2, progress=False)["seconds"]
-    print(f"[3] {side * side} points, t_end {t_end:g}: local {local:.1f} s, 2-worker LocalCluster {dask:.1f} s "
-          f"(cluster start included): dask/local = {dask / local:.3f}")
+        local = _child(raw, f"{tmp}/local.zarr", "local")
+        shutil.rmtree(f"{tmp}/local.zarr")
+        dask = _child(raw, f"{tmp}/dask.zarr", "dask")
+    print(f"[5] {n:.0e} points, random design, t_end 0.1, chunk {chunk}: peak RSS [≤ 500 MB each]")
+    print(f"    local ({default_workers()} threads): driver {local['driver_mb']:.0f} MB; "
+          f"{local['seconds'] / n * 1e6:.2f} µs per point ({local['seconds']:.0f} s)")
+    print(f"    2-worker LocalCluster: driver {dask['driver_mb']:.0f} MB, workers "
+          f"{', '.join(f'{w:.0f}' for w in dask['workers_mb'])} MB; {dask['seconds'] / n * 1e6:.2f} µs per point "
+          f"({dask['seconds']:.0f} s, cluster start excluded)")
+
+
+def bench_dask(n: int, reps: int, chunk: int = 50_000) -> None:
+    """[6] local vs a 2-worker LocalCluster (started by run_sweep, so its start counts), alternated."""
+    spec = parse_spec(_design(n, 0.1, chunk))
+    local, dask = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        run_sweep(spec, Path(tmp) / "warm.zarr", progress=False)
+        for k in range(reps):
+            local.append(run_sweep(spec, Path(tmp) / f"local{k}.zarr", progress=False)["seconds"])
+            dask.append(run_sweep(spec, Path(tmp) / f"dask{k}.zarr", workers=2, progress=False)["seconds"])
+    print(f"[6] {n:.0e} points, t_end 0.1, chunk {chunk}, {reps} alternated repetitions: local {_spread(local)} s, "
+          f"2-worker LocalCluster {_spread(dask)} s (cluster start included)")
+    print(f"    dask / local {_spread(list(np.array(dask) / np.array(local)))}   [≤ 1.1]")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    parser.add_argument("--only", default="0,1,2,3,4,5,6", help="the sections to run (comma-separated numbers)")
     args = parser.parse_args()
-    if args.quick:
-        bench_lanes(300, 3)
-        bench_throughput(200, 300.0)
-        bench_memory(10_000)
-        bench_dask(1_000, 100.0)
-    else:
-        bench_lanes(3000, 5)
-        bench_throughput(2_000, 300.0)
-        bench_memory(100_000)
-        bench_dask(10_000, 100.0)
+    only = {int(k) for k in args.only.split(",")}
+    quick = args.quick
+    sections = {
+        0: lambda: bench_lanes(300, 3) if quick else bench_lanes(3000, 5),
+        1: lambda: bench_throughput(200 if quick else 2_000, 300.0),
+        2: lambda: bench_startup(3 if quick else 7),
+        3: lambda: bench_whole_process(300 if quick else 3000, 2 if quick else 3),
+        4: lambda: bench_overhead(20_000 if quick else 1_000_000, 2 if quick else 3, 5_000 if quick else 50_000),
+        5: lambda: bench_memory(100_000 if quick else 10_000_000, 10_000 if quick else 50_000),
+        6: lambda: bench_dask(100_000 if quick else 1_000_000, 1 if quick else 2, 10_000 if quick else 50_000),
+    }
+    for key in sorted(only):
+        sections[key]()
 
 
 if __name__ == "__main__":

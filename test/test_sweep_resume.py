@@ -30,7 +30,7 @@ from quasirigid_sim.sweep.runner import create_store
 BIN = Path(sys.executable).parent
 SMALL = {"base": {"preset": "case_e", "t_end": 40.0}, "axes": {"d": [0.0, 0.1, 0.2, 0.3], "gamma": [0.0, 0.5]},
          "chunk": 2}   # 4 blocks of (1 d × 2 γ): chunk keys 0.0 … 3.0
-LONG = {"base": {"preset": "case_e", "t_end": 400.0},
+LONG = {"base": {"preset": "case_e", "t_end": 4000.0},   # long enough that a Ctrl-C lands mid-run
         "axes": {"d": np.linspace(0.0, 0.4, 12).tolist(), "gamma": [0.0, 0.05, 0.5, 1.0]}, "chunk": 2}
 
 
