@@ -314,8 +314,8 @@ def main() -> None:
         2: lambda: bench_startup(3 if quick else 7),
         3: lambda: bench_whole_process(300 if quick else 3000, 2 if quick else 3),
         4: lambda: bench_overhead(20_000 if quick else 1_000_000, 2 if quick else 3, 5_000 if quick else 50_000),
-        5: lambda: bench_memory(100_000 if quick else 10_000_000, 10_000 if quick else 50_000),
-        6: lambda: bench_dask(100_000 if quick else 1_000_000, 1 if quick else 2, 10_000 if quick else 50_000),
+        5: lambda: bench_memory(100_000 if quick else 10_000_000, 10_000 if quick else 20_000),
+        6: lambda: bench_dask(100_000 if quick else 1_000_000, 1 if quick else 2, 10_000 if quick else 20_000),
     }
     for key in sorted(only):
         sections[key]()

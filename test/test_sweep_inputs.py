@@ -120,10 +120,10 @@ def test_a_count_written_as_a_float_is_refused(tmp_path, capsys):
 
 def test_the_limit_is_the_memory_the_driver_needs_per_point():
     # no row, text or flag per point: a grid holds its list of blocks (about a byte per point at the
-    # default chunk), a random design its k doubles per point
+    # default chunk), a random design nothing more (drawn block by block), a Latin hypercube its values
     assert driver_bytes_per_point(0) < 2 and driver_bytes_per_point(0, chunk=1) > 100
-    assert driver_bytes_per_point(2) >= 16 and driver_bytes_per_point(3) - driver_bytes_per_point(2) == 8
-    assert driver_bytes_per_point(2, design="lhs") > driver_bytes_per_point(2, design="random")
+    assert driver_bytes_per_point(3) == driver_bytes_per_point(2) < 1
+    assert driver_bytes_per_point(3, design="lhs") - driver_bytes_per_point(2, design="lhs") == 32
     spec = parse_spec({"axes": {"d": {"linspace": [0, 1, 1000]}, "gamma": {"linspace": [0, 1, 1000]}}})
     assert spec.size == 10**6 <= max_points(0) / 1000   # a billion-point grid would fit on a machine of this size
     assert 10**7 <= max_points(2) / 10   # and a random design of 10⁸ points

@@ -17,8 +17,8 @@ import xarray as xr
 
 from quasirigid_sim.core.batch import Bodies
 from quasirigid_sim.sweep import parse_spec
-from quasirigid_sim.sweep.runner import create_store, data_arrays
-from quasirigid_sim.sweep.spec import COLUMN_NAMES
+from quasirigid_sim.sweep.runner import COORD_CHUNK, create_store, data_arrays
+from quasirigid_sim.sweep.spec import COLUMN_NAMES, StreamedDesign
 
 SPECS = {
     "grid d gamma tilt": {"base": {"preset": "case_e", "t_end": 1},
@@ -75,5 +75,23 @@ def test_the_template_is_metadata_and_coordinates_only(tmp_path):
         assert sorted(p.name for p in (out / array.name).iterdir()) == [".zarray", ".zattrs"], array.name
     ds = xr.open_zarr(out)
     assert np.array_equal(ds["d"].values, spec.design[:, 0]) and np.array_equal(ds["sample"], np.arange(spec.size))
-    assert ds["d"].encoding["chunks"] == (spec.size,) and ds["verdict"].encoding["chunks"] == (1000,)
+    # a coordinate in pieces of COORD_CHUNK (written one at a time), the data in the spec's chunks
+    assert spec.size > COORD_CHUNK and ds["d"].encoding["chunks"] == (COORD_CHUNK,)
+    assert ds["verdict"].encoding["chunks"] == (1000,)
     assert np.isnan(ds["K_rot"][:5]).all() and (ds["completed"][:5] == 0).all()
+
+
+def test_a_random_design_drawn_block_by_block_is_the_whole_draw():
+    low, high = np.array([0.02, 0.0, -1.0]), np.array([0.4, 0.5, 3.0])
+    for seed in (0, 3, 2**40):
+        whole = np.random.default_rng(seed).random((1001, 3))
+        whole *= high - low
+        whole += low
+        design = StreamedDesign(1001, seed, low, high)
+        index = np.array([5, 3, 900, 17])
+        assert np.array_equal(design.rows(0, 1001), whole) and np.array_equal(design[100:437, 1], whole[100:437, 1])
+        assert np.array_equal(design[index, 2], whole[index, 2]) and np.array_equal(design[999], whole[999])
+        assert np.array_equal(design[::7, 0], whole[::7, 0])
+    spec = parse_spec({"samples": {"n": 50, "seed": 4, "design": "random", "ranges": {"d": [0, 0.4], "gamma": [0, 1]}}})
+    assert np.array_equal([list(spec.point(i).values()) for i in range(50)],
+                          np.random.default_rng(4).random((50, 2)) * [0.4, 1.0])

@@ -3,8 +3,8 @@
 The driver holds no summary row, text or flag per point: the store's template is metadata
 and coordinates only (written piece by piece), and a block's rows exist only while it runs and
 is written (memory O(chunk)). What grows with the points is the list of the blocks (one tuple of
-slices per chunk) and, for a random design, the design itself (k doubles per point, a coordinate
-of the store, from which each block's points are packed). A spec is refused before anything is
+slices per chunk) and, for a Latin hypercube, the design itself (a random design is drawn from
+its generator's stream block by block). A spec is refused before anything is
 allocated when ``points × driver_bytes_per_point(k, chunk) > MEMORY_SHARE × available_memory()``;
 an axis's values (8 bytes each) are checked against the same share before they are allocated.
 """
@@ -20,9 +20,9 @@ MEMORY_SHARE = 0.5
 #: bytes of one block in the list of blocks: its list slot and tuple (8 + 48) plus 8 per dimension
 #: for the tuple's items and a slice with its two bounds (56 + 2·28) per dimension (sys.getsizeof)
 BLOCK_BYTES, SLICE_BYTES = 56, 120
-#: bytes per point per dimension of a random design: the design's doubles (generated in place); a Latin
-#: hypercube's sampler also holds its permutations and uniforms while it draws
-DESIGN_BYTES = {"random": 8, "lhs": 32}
+#: bytes per point per dimension of a design: a random design is drawn when a block asks for it (none
+#: held); a Latin hypercube is held (8), and its sampler also holds its permutations and uniforms
+DESIGN_BYTES = {"random": 0, "lhs": 32}
 #: bytes of one value of a grid axis
 AXIS_VALUE_BYTES = 8
 
@@ -39,7 +39,7 @@ def formula_text(design_dims: int = 0, chunk: int = 256, design: str = "random")
     """The per-point figure as the error and the README write it."""
     dims = 1 if design_dims else 2
     text = f"({BLOCK_BYTES} + {SLICE_BYTES}·{dims}) / {chunk} (the list of blocks, per chunk of {chunk} points)"
-    if design_dims:
+    if design_dims and DESIGN_BYTES[design]:
         text += f" + {DESIGN_BYTES[design]}·{design_dims} (the {design} design)"
     return text
 

@@ -6,7 +6,11 @@ per task. A task is a block of points, carried as their packed parameters
 (:class:`..core.batch.Bodies`, resolved by the driver: never a path), run by the
 batched core (:func:`..core.batch.run_batch`) where it runs: here, or on a Dask
 worker (``--workers N`` starts a LocalCluster on 127.0.0.1, ``--scheduler``
-joins an existing cluster). The driver alone writes to the store.
+joins an existing cluster). The driver alone writes to the store: its memory is
+O(chunk). The template is metadata and coordinates only; each block is written
+into its region of the store's arrays (xarray's region-writing pattern, on
+zarr's arrays directly: no Dataset is built per block, and the store reads back
+as the same xarray Dataset).
 
 What makes a resumed store the store an uninterrupted run writes:
 
@@ -77,7 +81,7 @@ COMPRESSOR = {"id": "blosc", "cname": "lz4", "clevel": 5, "shuffle": 1, "blocksi
 #: the flag variable of why a solver stopped early
 REASON = "status_reason"
 #: points per chunk of a coordinate (a random design's: written and checked piece by piece)
-COORD_CHUNK = 1 << 20
+COORD_CHUNK = 1 << 18
 #: seconds to wait for a --scheduler to answer
 SCHEDULER_TIMEOUT = 10
 
@@ -490,8 +494,9 @@ def _sigint_deferred() -> Iterator[None]:
 def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
                    ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
     """Results as they finish, on threads of this process: one chunk per core at a time (all cores on
-    each chunk when there are fewer chunks than cores), the next chunks running while the driver packs
-    and writes (no core idles between chunks); at most two chunks per thread in flight (memory O(chunk))."""
+    each chunk when there are fewer chunks than cores), the next chunk running while the driver packs
+    and writes (no core idles between chunks); one chunk per thread and one more in flight (memory
+    O(chunk))."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     cores = default_workers()
@@ -508,7 +513,7 @@ def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
             running[pool.submit(run_bodies, bodies, spec.t_end, spec.dt_out, spec.settings, threads)] = block
 
     try:
-        for _ in range(2 * slots):
+        for _ in range(slots + 1):
             submit()
         while running:
             finished, _ = wait(running, return_when=FIRST_COMPLETED)

@@ -123,7 +123,8 @@ class SweepSpec:
     dt_out: float
     settings: DetectorSettings
     axes: dict[str, np.ndarray]
-    design: np.ndarray | None
+    #: a random design's values (drawn when asked for) or a Latin hypercube's (held), n × k
+    design: StreamedDesign | np.ndarray | None
     design_names: tuple[str, ...]
     chunk: int
     #: the resolved spec: the base with its preset or file read in (no path left), the rest as given;
@@ -480,17 +481,52 @@ def _design(raw: Any, base_values: Mapping[str, Any], base: SimParameters,
         bounds.append((lo, hi))
     for corner in itertools.product(*bounds):   # the box is valid if its corners are (ranges are boxes)
         _validate_point(base_values, base, dict(zip(names, corner, strict=True)), "samples.ranges")
-    if kind == "lhs":
-        from scipy.stats import qmc
-
-        design = qmc.LatinHypercube(d=len(names), seed=np.random.default_rng(seed)).random(n)
-    else:
-        design = np.random.default_rng(seed).random((n, len(names)))
     lo = np.array([b[0] for b in bounds])
     hi = np.array([b[1] for b in bounds])
+    if kind == "random":
+        return StreamedDesign(n, seed, lo, hi), names
+    from scipy.stats import qmc
+
+    design = qmc.LatinHypercube(d=len(names), seed=np.random.default_rng(seed)).random(n)
     design *= hi - lo   # in place: lo + unit·(hi − lo) without a copy of the design (the same doubles)
     design += lo
     return design, names
+
+
+class StreamedDesign:
+    """A random design's n × k values, drawn when asked for: nothing is held per point.
+
+    Row i is ``lo + u·(hi − lo)`` with u the draws i·k … i·k + k − 1 of ``default_rng(seed)``
+    (PCG64 takes one 64-bit draw per double, so rows [a, b) start after advancing a·k draws): the
+    same doubles as ``default_rng(seed).random((n, k))`` scaled in place (tested). Indexed like the
+    (n, k) array: ``design[i]``, ``design[a:b, j]``, ``design[indices, j]``.
+    """
+
+    def __init__(self, n: int, seed: int, low: np.ndarray, high: np.ndarray) -> None:
+        self.shape = (n, low.size)
+        self.seed, self.low, self.high = seed, low, high
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) of the design."""
+        rng = np.random.default_rng(self.seed)
+        rng.bit_generator.advance(start * self.shape[1])
+        values = rng.random((max(0, stop - start), self.shape[1]))
+        values *= self.high - self.low
+        values += self.low
+        return values
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        rows, columns = key if isinstance(key, tuple) else (key, slice(None))
+        if isinstance(rows, slice):
+            start, stop, step = rows.indices(self.shape[0])
+            return self.rows(start, stop)[::step, columns]
+        index = np.asarray(rows)
+        if index.ndim == 0:
+            return self.rows(int(index), int(index) + 1)[0, columns]
+        if index.size == 0:
+            return np.empty((0, self.shape[1]))[:, columns]
+        first = int(index.min())
+        return self.rows(first, int(index.max()) + 1)[index - first][:, columns]
 
 
 def load_spec(path: str | Path) -> SweepSpec:
