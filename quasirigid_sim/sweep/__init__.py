@@ -1,10 +1,14 @@
 """Sweeps over parameter space: specs, the chunked Zarr runner (local or Dask), plots.
 
-Imports the core only; the CLI (``quasirigid-sim sweep`` / ``sweep-plot``) ties it in.
+Imports the core only; the CLI (``quasirigid-sim sweep`` / ``sweep-plot``) ties it in. The names
+below load on first use: the CLI imports the spec's errors without the compiled core.
 """
 
-from .runner import SweepInterrupted, SweepStopped, run_bodies, run_sweep, template
-from .spec import SpecError, SweepSpec, load_spec, parse_spec
+from __future__ import annotations
 
-__all__ = ["SpecError", "SweepInterrupted", "SweepSpec", "SweepStopped", "load_spec", "parse_spec", "run_bodies",
-           "run_sweep", "template"]
+from ..core._lazy import lazy_names
+
+__all__, __getattr__ = lazy_names(__name__, {
+    "runner": ("SweepInterrupted", "SweepStopped", "run_bodies", "run_sweep"),
+    "spec": ("SpecError", "SweepSpec", "load_spec", "parse_spec"),
+})
