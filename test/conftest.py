@@ -30,6 +30,19 @@ def case_params():
     return make
 
 
+def pytest_configure(config):
+    """Children get a terminal's Ctrl-C even when pytest runs as a background job.
+
+    A shell starts a background job with SIGINT ignored, and children inherit an ignored signal:
+    the tests that send SIGINT to a node or a sweep would then see it ignored. A handled signal is
+    reset to the default on exec, so handling it here gives every child the default.
+    """
+    import signal
+
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def pytest_collection_modifyitems(config, items):
     """Subprocess ROS tests are slow too: `pytest -m "not slow"` is the quick in-process subset."""
     for item in items:
