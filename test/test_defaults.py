@@ -91,5 +91,6 @@ def test_node_only_keys_of_parameter_files_match_the_node_declarations():
     declared = {d.name for d in DECLARATIONS}
     assert set(NODE_KEYS) == (declared - set(SimParameters.KEYS)) | {"use_sim_time"}
     assert declared - set(NODE_KEYS) <= set(SimParameters.KEYS)
-    assert RUNTIME_MODEL_KEYS == {"d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes"}
+    # what Integrator.set_parameters takes: d, γ, Σ (and their per-axis forms) and T
+    assert RUNTIME_MODEL_KEYS == {"d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes", "temperature"}
     assert all(DECLARATION_BY_NAME[k].applies == RUNTIME for k in RUNTIME_MODEL_KEYS)

@@ -29,7 +29,8 @@ def msg_types():
     return {
         NS + "orientation": Quaternion, NS + "pose": PoseStamped,
         NS + "principal_moments": Float64MultiArray, NS + "inertia": Float64MultiArray,
-        NS + "energy": Float64MultiArray, NS + "angular_velocity": Vector3Stamped,
+        NS + "energy": Float64MultiArray, NS + "temperature": Float64MultiArray,
+        NS + "angular_velocity": Vector3Stamped,
         NS + "imu": Imu, NS + "markers": MarkerArray, NS + "events": String, "/clock": Clock,
     }
 

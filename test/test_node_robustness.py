@@ -50,9 +50,11 @@ def _fuzz_values(rng: random.Random):
 
     names = ["d", "gamma", "sigma", "d_axes", "gamma_axes", "sigma_axes", "rest_moments", "box_sides",
              "mass", "angular_momentum", "initial_rotvec", "rtol", "atol", "real_time_factor", "model",
-             "publish_rate", "frame_id", "record_mcap", "overwrite", "unknown_name"]
+             "publish_rate", "frame_id", "record_mcap", "overwrite", "temperature", "thermal", "heat_capacity",
+             "seed", "sde_dt", "unknown_name"]
     scalars = [0.0, -0.0, 1e-300, 1e-9, 1e-21, 0.05, 0.1, 1.0, 3, -1.0, 99.9, 100.0, 100.1, 1e6, 1e300,
-               float("nan"), float("inf"), -float("inf"), True, "euler", "dissipative", "euler\x00x", ""]
+               float("nan"), float("inf"), -float("inf"), True, "euler", "dissipative", "euler\x00x", "",
+               "adiabatic", "isothermal", 2**63 - 1, -7]
     for _ in range(300):
         name = rng.choice(names)
         kind = rng.random()
@@ -106,6 +108,11 @@ def test_parameter_fuzz_every_request_answered_rate_kept_only_finite_values(prob
     from quasirigid_sim.ros.parameters import DECLARATIONS, READ_ONLY
 
     defaults = {d.name: [] if d.default is None else d.default for d in DECLARATIONS if d.applies != READ_ONLY}
+    # first what every other value goes with (S ≠ 0 also at T = 0, the drift's own sde_dt), run from them:
+    # each set is checked against the others and the running body (S = 0 needs T > 0, sde_dt a slow drift)
+    first = {name: defaults.pop(name) for name in ("angular_momentum", "sde_dt")}
+    assert all(r.successful for r in set_parameters(probe, first))
+    assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
     results = set_parameters(probe, {**defaults, "real_time_factor": 5.0})
     assert all(r.successful for r in results), [r.reason for r in results if not r.successful]
     assert call(probe, Trigger, NS + "reset", Trigger.Request()).success

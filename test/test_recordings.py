@@ -234,3 +234,60 @@ def test_unchunked_files_read_alike_and_recovered_files_guard_their_metadata_wit
     data, scan = read_run(damaged)
     assert not scan.complete and not scan.lost and len(data) == 60
     assert any("data section fails its CRC" in line for line in scan.damage), scan.damage
+
+
+def _blueprint_views(item) -> list:
+    """Every view of a rerun blueprint (containers searched depth first)."""
+    import rerun.blueprint as rrb
+
+    if isinstance(item, rrb.Blueprint):
+        return _blueprint_views(item.root_container)
+    if isinstance(item, rrb.View):
+        return [item]
+    return [v for child in getattr(item, "contents", []) for v in _blueprint_views(child)]
+
+
+@pytest.mark.parametrize("thermal", ["adiabatic", "isothermal"])
+def test_temperature_is_recorded_read_back_and_replayed_as_a_time_series(tmp_path, thermal):
+    from test_telemetry import cli, entity_columns, rerun_cli
+
+    from quasirigid_sim.telemetry.rerun_layout import blueprint
+
+    mcap, csv, rrd = tmp_path / "run.mcap", tmp_path / "run.csv", tmp_path / "run.rrd"
+    extra = ["--thermal", "adiabatic", "--heat-capacity", 50] if thermal == "adiabatic" else []
+    proc = cli("run", "--preset", "case_e", "--t-end", 10, "--dt-out", 0.05, "--temperature", 0.01, "--seed", 3,
+               *extra, "--mcap", mcap, "--csv", csv)
+    assert proc.returncode == 0, proc.stderr
+    table = np.genfromtxt(csv, delimiter=",", names=True)
+    data, _ = read_run(mcap)
+    assert np.array_equal(data.temperature, table["T"])          # the CSV's T, tick by tick
+    if thermal == "adiabatic":
+        assert np.array_equal(data.thermal_energy, table["E_thermal"])
+        assert data.temperature[-1] > data.temperature[0]        # the body heats while it flips
+    else:
+        assert np.all(data.temperature == 0.01) and np.all(np.isnan(data.thermal_energy))
+    assert cli("replay", mcap, "--rrd", rrd).returncode == 0
+    verify = rerun_cli("rrd", "verify", rrd)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    entities = entity_columns(rrd)
+    assert "Scalars:scalars" in entities.get("/plots/temperature/T", set())
+    # ℰ only where there is one: a bath's thermal energy is not the body's
+    assert ("Scalars:scalars" in entities.get("/plots/energy/E_thermal", set())) == (thermal == "adiabatic")
+    origins = {str(view.origin) for view in _blueprint_views(blueprint())}
+    assert "plots/temperature" in {o.strip("/") for o in origins}, origins
+
+
+def test_a_recording_without_the_temperature_topic_reads_as_nan(tmp_path):
+    path = tmp_path / "old.mcap"
+    recorder = TopicRecorder(path)
+    builder = messages.MessageBuilder()
+    integ = Integrator(SimParameters())
+    for k in range(5):
+        integ.advance(0.01 * k)
+        sample = messages.Sample.from_trajectory(integ.current(), 0)
+        for name, msg in builder.build(sample).items():
+            if name != messages.TEMPERATURE.name:   # as the node wrote before the topic existed
+                recorder.write(name, msg, sample.t)
+    recorder.close()
+    data, _ = read_run(path)
+    assert len(data) == 5 and np.all(np.isnan(data.temperature)) and np.all(np.isnan(data.thermal_energy))

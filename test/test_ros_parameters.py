@@ -32,6 +32,9 @@ NOT_SET, DOUBLE, DOUBLE_ARRAY = Parameter.Type.NOT_SET, Parameter.Type.DOUBLE, P
     ("d_axes", "None", NOT_SET, None),                # ros2 param load's re-reading of a dump's null
     ("gamma_axes", "null", NOT_SET, None),            # rcl's reading of a dump's null
     ("box_sides", "~", NOT_SET, None),
+    ("heat_capacity", "None", NOT_SET, None),         # an optional double: its null is "not set" too
+    ("sde_dt", "null", NOT_SET, None),
+    ("sde_dt", "1e-3", DOUBLE, 1e-3),
 ])
 def test_a_string_is_taken_for_what_ros_reads_in_it(name, text, kind, value):
     meant = ros_meaning(DECLARATION_BY_NAME[name], Parameter(name, value=text))
@@ -48,6 +51,8 @@ def test_a_string_is_taken_for_what_ros_reads_in_it(name, text, kind, value):
     ("d_axes", "[1e-10, 0.1]"),
     ("d_axes", "[1, 2, 3]"),
     ("model", "1e-10"),            # strings stay strings
+    ("temperature", "None"),       # a double that cannot be unset
+    ("seed", "12"),                # an integer parameter takes integers, not text
 ])
 def test_other_strings_are_left_for_the_type_check_to_refuse(name, text):
     decl = DECLARATION_BY_NAME[name]
@@ -181,3 +186,33 @@ def test_the_descriptor_and_readme_state_the_smallest_real_time_factor():
     text = core.number_text(smallest_real_time_factor(100.0))
     assert f"publish_rate x 1 ns ({text} at 100 Hz)" in DECLARATION_BY_NAME["real_time_factor"].descriptor().description
     assert f"publish_rate × 1 ns ({text} at 100 Hz" in _readme_rows()["real_time_factor"]
+
+
+def test_the_thermal_parameters_types_ranges_and_when_they_apply():
+    from quasirigid_sim.ros.parameters import INTEGER_MAX, validate_values
+
+    seed, capacity = DECLARATION_BY_NAME["seed"], DECLARATION_BY_NAME["heat_capacity"]
+    with pytest.raises(ParameterError, match=r"'seed'.*an integer ≥ 0 \(send 3, not 3.0\)"):
+        check_type(seed, Parameter("seed", value=3.0))
+    with pytest.raises(ParameterError, match="'seed'"):
+        check_type(seed, Parameter("seed", value=-1))
+    assert check_type(seed, Parameter("seed", value=INTEGER_MAX)) == INTEGER_MAX
+    (integers,) = seed.descriptor().integer_range
+    assert (integers.from_value, integers.to_value) == (0, 2**63 - 1)
+    # an optional double: not set, or [] (what a null on a set one becomes), is None
+    assert check_type(capacity, Parameter("heat_capacity", NOT_SET)) is None
+    assert check_type(capacity, Parameter("heat_capacity", DOUBLE_ARRAY, [])) is None
+    with pytest.raises(ParameterError, match=r"'heat_capacity'.*a double in \(0, 1e9\] \(or \[\] for not set\)"):
+        check_type(capacity, Parameter("heat_capacity", value=0.0))
+    (doubles,) = DECLARATION_BY_NAME["temperature"].descriptor().floating_point_range
+    assert (doubles.from_value, doubles.to_value) == (0.0, 1e3)
+    # temperature at once; what defines a thermal run at ~/reset, and the descriptions say so
+    assert "takes effect: runtime" in DECLARATION_BY_NAME["temperature"].descriptor().description
+    for name in ("thermal", "heat_capacity", "seed", "sde_dt"):
+        assert "takes effect: reset" in DECLARATION_BY_NAME[name].descriptor().description, name
+    values = {d.name: d.default for d in DECLARATIONS}
+    with pytest.raises(ParameterError, match="'heat_capacity'.*required with thermal = adiabatic"):
+        validate_values({**values, "thermal": "adiabatic"})
+    params = validate_values({**values, "thermal": "adiabatic", "heat_capacity": 50.0, "temperature": 0.01,
+                              "seed": 9})
+    assert params.adiabatic and params.heat_capacity == 50.0 and params.seed == 9 and params.thermal_noise

@@ -16,8 +16,9 @@ pytestmark = pytest.mark.ros
 TARGET = "/quasirigid_sim"
 #: what the first node runs with: every kind of value, none of them the default
 FIRST = {"d_axes": [0.1, 0.2, 0.3], "gamma": 0.02, "sigma": 0.2, "rtol": 1e-9, "atol": 1e-13, "mass": 2.0,
-         "model": "euler", "real_time_factor": 3.0}
-UNSET = ("box_sides", "gamma_axes", "sigma_axes")
+         "model": "euler", "real_time_factor": 3.0, "temperature": 0.01, "thermal": "adiabatic",
+         "heat_capacity": 50.0, "seed": 12345}
+UNSET = ("box_sides", "gamma_axes", "sigma_axes", "sde_dt")
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +41,7 @@ def test_a_dump_writes_every_parameter_and_the_unset_ones_as_null(dumped):
         assert f"    {name}: null\n" in text
     assert "    rtol: 1.0e-09\n" in text and "    atol: 1.0e-13\n" in text   # read back as strings by load
     assert values["d_axes"] == FIRST["d_axes"] and values["model"] == "euler"
+    assert values["seed"] == 12345 and values["thermal"] == "adiabatic" and values["heat_capacity"] == 50.0
 
 
 def test_a_second_node_started_from_the_dump_has_the_same_parameters(dumped, probe, start_node):
@@ -53,20 +55,21 @@ def test_a_second_node_started_from_the_dump_has_the_same_parameters(dumped, pro
 
 def test_loading_the_dump_into_a_running_node_sets_every_parameter(dumped, probe, start_node):
     path, _, values = dumped
-    # a node at the defaults, with one per-axis form set that the dump has unset
-    node = start_node({"gamma_axes": [0.1, 0.1, 0.1]})
+    # a node at the defaults, with one per-axis form and the optional double sde_dt set that the dump has unset
+    node = start_node({"gamma_axes": [0.1, 0.1, 0.1], "sde_dt": 0.02})
     answers = ros2param_load(probe, path, TARGET)
     assert {name for name, _, _ in answers} == set(values)
     sent = {name: value for name, value, _ in answers}
     # what ros2param's re-reading does to the dump: the doubles without a dot and the nulls are strings
     assert sent["rtol"] == "1e-09" and sent["atol"] == "1e-13" and sent["gamma_axes"] == "None"
+    assert sent["sde_dt"] == "None" and sent["seed"] == 12345
     assert sent["rerun"] is False                 # YAML 1.1 reads 'off' as false
     for name, value, result in answers:
         assert result.successful, (name, value, result.reason)
     after = ros2param_dump(probe, TARGET)[TARGET]["ros__parameters"]
-    assert after["gamma_axes"] == []               # null on a set per-axis form: [] (not set)
-    assert {k: v for k, v in after.items() if k != "gamma_axes"} == \
-        {k: v for k, v in values.items() if k != "gamma_axes"}
+    assert after["gamma_axes"] == after["sde_dt"] == []     # null on a set optional one: [] (not set)
+    assert {k: v for k, v in after.items() if k not in ("gamma_axes", "sde_dt")} == \
+        {k: v for k, v in values.items() if k not in ("gamma_axes", "sde_dt")}
     assert isinstance(after["rtol"], float) and after["rtol"] == 1e-9
     assert node.alive(), node.log()
 

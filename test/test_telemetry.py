@@ -185,7 +185,9 @@ def test_recorder_node_matches_the_nodes_own_recording(probe, start_node, tmp_pa
 
     own = tmp_path / "own.mcap"
     rec = tmp_path / "recorder.mcap"
-    node = start_node(node_params(own))
+    # an adiabatic body, so that ~/temperature changes from tick to tick (it heats) and its messages,
+    # like every other topic's, tell the ticks apart
+    node = start_node(node_params(own, temperature=0.01, thermal="adiabatic", heat_capacity=50.0))
     recorder = start_node({"output": str(rec)}, executable="recorder_node")
     got = []
     probe.create_subscription(Clock, "/clock", got.append, 10)

@@ -112,8 +112,7 @@ class Integrator:
         sde_dt) stays as it is until :meth:`reset` or a new Integrator: those define the
         run, not its course.
         """
-        self.params = dataclasses.replace(self.params, d=params.d, gamma=params.gamma, sigma=params.sigma,
-                                          temperature=params.temperature)
+        self.params = continued(self.params, params)
         self._load_parameters()
 
     def _load_parameters(self) -> None:
@@ -185,6 +184,13 @@ class Integrator:
         """The state now as a one-sample trajectory (for publishing it)."""
         return Trajectory(np.array([self.t]), self.y[None, :], self.params, self._work.p.copy(),
                           sampled_temperature=np.array([self.temperature]))
+
+
+def continued(current: SimParameters, new: SimParameters) -> SimParameters:
+    """The parameters a run under ``current`` goes on with after :meth:`Integrator.set_parameters` of ``new``:
+    d, γ, Σ and T of ``new``, the rest of ``current`` (validated: ParameterError if they do not go together,
+    e.g. S = 0 at T = 0)."""
+    return dataclasses.replace(current, d=new.d, gamma=new.gamma, sigma=new.sigma, temperature=new.temperature)
 
 
 #: what an advance without sample times passes and returns (empty: nothing is ever written to them)

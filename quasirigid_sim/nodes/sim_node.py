@@ -38,9 +38,11 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 
 from ..core.analysis import Event, EventDetector, EventKind
-from ..core.integrator import BlowUpError, Integrator
+from ..core.integrator import BlowUpError, Integrator, continued
+from ..core.layout import P_WELL
 from ..core.outputs import check_output
 from ..core.parameters import ParameterError, SimParameters
+from ..core.thermal import sample_thresholds
 from ..ros import messages
 from ..ros.lifecycle import run_node
 from ..ros.parameters import (
@@ -128,7 +130,7 @@ class SimNode(Node):
         params = self.params
         self.get_logger().info(
             f"simulating {params.model} model, d = {params.d.tolist()}, "
-            f"gamma = {params.gamma.tolist()}, sigma = {params.sigma.tolist()} "
+            f"gamma = {params.gamma.tolist()}, sigma = {params.sigma.tolist()}{thermal_text(params)} "
             f"at {self._rate:g} Hz, real_time_factor {self.real_time_factor:g}")
         self._publish_state()
         self._thread: threading.Thread | None = None
@@ -188,9 +190,8 @@ class SimNode(Node):
         if kind != "off":
             from ..telemetry.rerun_sink import RerunSink
 
-            s = self.params.angular_momentum
             self.sinks.append(RerunSink(str(self._values["rerun"]), self.params.mass,
-                                        s / float(np.linalg.norm(s)), overwrite=overwrite))
+                                        messages.unit_or_zero(self.params.angular_momentum), overwrite=overwrite))
             self.get_logger().info(f"rerun: {self._values['rerun']}")
 
     # --- parameters ------------------------------------------------------
@@ -206,7 +207,11 @@ class SimNode(Node):
                     raise ParameterError(p.name, None, "not deletable" + (
                         "; set [] to go back to the isotropic / default form" if decl.optional else ""))
                 candidate[p.name] = check_type(decl, p)
-            validate_values(candidate, self._integrator.t)
+            new = validate_values(candidate, self._integrator.t)
+            # the runtime ones also apply to the run going on now, whose other parameters may differ
+            # until ~/reset (e.g. temperature 0 while it runs at S = 0, with a new S pending)
+            if any(p.name in RUNTIME_MODEL_KEYS for p in params):
+                continued(self.params, new)
         except ParameterError as err:
             return _refused(err)
         return SetParametersResult(successful=True)
@@ -357,8 +362,17 @@ class SimNode(Node):
             self._topic_publishers[name].publish(msg)
         self._to_sinks(lambda sink: sink.tick(sample, built))
         for event in self._detector.update(sample.t, float(traj.axis_alignment[0, 1]),
-                                           float(traj.precession_angle[0])):
+                                           float(traj.precession_angle[0]), *self._thresholds(sample.temperature)):
             self._publish_event(event)
+
+    def _thresholds(self, temperature: float) -> tuple[float | None, float | None]:
+        """(flip threshold, relaxed angle) at temperature T: raised to the thermal spread, as the
+        summaries do (docs/physics.md, "Relaxed" and flips at T > 0); (None, None): the settings'."""
+        if not self.params.thermal_noise:
+            return None, None
+        flip, angle, _, _ = sample_thresholds(self._detector.settings.as_array(), np.array([temperature]),
+                                              self._integrator.packed[P_WELL])[0]
+        return float(flip), float(angle)
 
     def _publish_event(self, event: Event) -> None:
         if event.kind in (EventKind.FLIP, EventKind.RELAXED):
@@ -404,6 +418,14 @@ class SimNode(Node):
         finally:
             if locked:
                 self._lock.release()
+
+
+def thermal_text(params: SimParameters) -> str:
+    """The thermal part of the start-up line ("" for the deterministic model)."""
+    if not params.thermal_noise:
+        return ""
+    capacity = f", heat_capacity {params.heat_capacity:g}" if params.adiabatic else ""
+    return f", {params.thermal} at T = {params.temperature:g}{capacity}, seed {params.seed}"
 
 
 def _refused(err: ParameterError) -> SetParametersResult:

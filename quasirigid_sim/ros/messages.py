@@ -21,7 +21,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.analysis import Event, EventKind
 from ..core.parameters import box_sides_of_moments
-from ..core.trajectory import Trajectory
+from ..core.trajectory import ADIABATIC_CSV_COLUMNS, Trajectory
 
 #: telemetry: reliable, keep the last 10 (a slow subscriber skips, never stalls the sim)
 TELEMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -58,13 +58,15 @@ POSE = Topic("~/pose", PoseStamped, TELEMETRY_QOS)
 PRINCIPAL_MOMENTS = Topic("~/principal_moments", Float64MultiArray, TELEMETRY_QOS)
 INERTIA = Topic("~/inertia", Float64MultiArray, TELEMETRY_QOS)
 ENERGY = Topic("~/energy", Float64MultiArray, TELEMETRY_QOS)
+TEMPERATURE = Topic("~/temperature", Float64MultiArray, TELEMETRY_QOS)
 ANGULAR_VELOCITY = Topic("~/angular_velocity", Vector3Stamped, TELEMETRY_QOS)
 IMU = Topic("~/imu", Imu, TELEMETRY_QOS)
 MARKERS = Topic("~/markers", MarkerArray, TELEMETRY_QOS)
 EVENTS = Topic("~/events", String, EVENTS_QOS)
 CLOCK = Topic("/clock", Clock, CLOCK_QOS)
 #: every topic the node publishes, in the README's order
-TOPICS = (ORIENTATION, POSE, PRINCIPAL_MOMENTS, INERTIA, ENERGY, ANGULAR_VELOCITY, IMU, MARKERS, EVENTS, CLOCK)
+TOPICS = (ORIENTATION, POSE, PRINCIPAL_MOMENTS, INERTIA, ENERGY, TEMPERATURE, ANGULAR_VELOCITY, IMU, MARKERS, EVENTS,
+          CLOCK)
 
 #: markers are for eyes: at most this many per second — of wall time from sim_node, of
 #: simulation time in offline recordings (which have no wall clock)
@@ -74,6 +76,10 @@ ENERGY_COLUMNS = (("K_rot", "rotational_energy"), ("K_dil", "dilational_energy")
                   ("E_mech", "mechanical_energy"), ("E_dissipated", "dissipated_energy"))
 ENERGY_LABELS = tuple(label for label, _ in ENERGY_COLUMNS)
 MOMENT_LABELS = ("M1", "M2", "M3")
+#: the ~/temperature array: T (the bath's, or the adiabatic body's ℰ/C); an adiabatic body adds ℰ = C·T
+#: (the CSV's column names, core/trajectory.py)
+TEMPERATURE_LABELS = ADIABATIC_CSV_COLUMNS[-2:-1]
+ADIABATIC_TEMPERATURE_LABELS = ADIABATIC_CSV_COLUMNS[-2:]
 INERTIA_LABELS = ("I1", "I2", "I3")
 AXIS_RGBA = ((0.9, 0.1, 0.1, 1.0), (0.1, 0.75, 0.1, 1.0), (0.15, 0.35, 0.95, 1.0))
 # An exact simulation: variances at the integrator's accuracy, not 0 (= "unknown").
@@ -132,6 +138,9 @@ class Sample:
     principal_axes: np.ndarray
     angular_momentum: np.ndarray
     mass: float
+    temperature: float = 0.0
+    #: ℰ = C·T of an adiabatic body; None in a bath (its thermal energy is not the body's)
+    thermal_energy: float | None = None
 
     @classmethod
     def from_trajectory(cls, traj: Trajectory, i: int) -> Sample:
@@ -147,13 +156,23 @@ class Sample:
             principal_axes=traj.principal_axes[i],
             angular_momentum=traj.params.angular_momentum,
             mass=traj.params.mass,
+            temperature=float(traj.temperature[i]),
+            thermal_energy=float(traj.thermal_energy[i]) if traj.params.adiabatic else None,
         )
 
     def is_finite(self) -> bool:
         """False if any published number would be NaN or infinite."""
         values = np.concatenate([self.quaternion, self.moments, self.inertia, self.energies,
-                                 self.angular_velocity, self.angular_velocity_body, self.principal_axes.ravel()])
+                                 self.angular_velocity, self.angular_velocity_body, self.principal_axes.ravel(),
+                                 self.temperature_values])
         return bool(np.isfinite(values).all()) and math.isfinite(self.t)
+
+    @property
+    def temperature_values(self) -> np.ndarray:
+        """The ``~/temperature`` array: [T], or [T, ℰ] for an adiabatic body."""
+        if self.thermal_energy is None:
+            return np.array([self.temperature])
+        return np.array([self.temperature, self.thermal_energy])
 
 
 class MessageBuilder:
@@ -184,6 +203,10 @@ class MessageBuilder:
         self.arrays = {topic.name: _labelled([0.0] * len(labels), labels, topic.name.removeprefix("~/"))
                        for topic, labels in ((PRINCIPAL_MOMENTS, MOMENT_LABELS), (INERTIA, INERTIA_LABELS),
                                              (ENERGY, ENERGY_LABELS))}
+        name = TEMPERATURE.name.removeprefix("~/")
+        # the layout names what the array holds: a bath's T, or an adiabatic body's T and ℰ
+        self.temperatures = {labels: _labelled([0.0] * len(labels), labels, name)
+                             for labels in (TEMPERATURE_LABELS, ADIABATIC_TEMPERATURE_LABELS)}
 
     def build(self, sample: Sample, with_markers: bool = True) -> dict[str, object]:
         """The message of every telemetry topic (not events) for one sample."""
@@ -202,10 +225,14 @@ class MessageBuilder:
         for topic, values in ((PRINCIPAL_MOMENTS, sample.moments), (INERTIA, sample.inertia),
                               (ENERGY, sample.energies)):
             self.arrays[topic.name].data = values.tolist()
+        temperature = self.temperatures[TEMPERATURE_LABELS if sample.thermal_energy is None
+                                        else ADIABATIC_TEMPERATURE_LABELS]
+        temperature.data = sample.temperature_values.tolist()
         out = {
             ORIENTATION.name: orientation,
             POSE.name: self.pose,
             **self.arrays,
+            TEMPERATURE.name: temperature,
             ANGULAR_VELOCITY.name: self.omega,
             IMU.name: self.imu,
             CLOCK.name: Clock(clock=now),
@@ -221,11 +248,17 @@ class MessageBuilder:
         box.pose.orientation = orientation
         sx, sy, sz = (float(v) for v in box_sides_of_moments(sample.moments, sample.mass))
         box.scale = Vector3(x=sx, y=sy, z=sz)
-        directions = [*sample.principal_axes, sample.angular_momentum / np.linalg.norm(sample.angular_momentum)]
+        directions = [*sample.principal_axes, unit_or_zero(sample.angular_momentum)]
         for marker, direction, length in zip(arrows, directions, (1.5, 1.5, 1.5, 2.0), strict=True):
             marker.points[1] = Point(x=float(direction[0] * length), y=float(direction[1] * length),
                                      z=float(direction[2] * length))
         return self.markers
+
+
+def unit_or_zero(vector: np.ndarray) -> np.ndarray:
+    """``vector`` / |vector|, or zeros for the zero vector (S = 0 at T > 0: the S arrow has no length)."""
+    norm = float(np.linalg.norm(vector))
+    return np.asarray(vector, dtype=float) / norm if norm > 0 else np.zeros(3)
 
 
 def event_message(event: Event) -> String:

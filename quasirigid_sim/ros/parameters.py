@@ -8,9 +8,11 @@ and its allowed range.
 When a value takes effect (also in each descriptor's text):
 
 * ``runtime``   on the very next integration step, no restart: d, gamma,
-  sigma, their per-axis forms, real_time_factor
+  sigma, their per-axis forms, temperature (an adiabatic body's thermal
+  energy becomes C·T at once), real_time_factor
 * ``reset``     at the next ``~/reset`` (the node keeps running with the
-  old value until then): model, the body, S, Λ(0), tolerances
+  old value until then): model, the body, S, Λ(0), tolerances, and what
+  defines a thermal run: thermal, heat_capacity, seed, sde_dt
 * ``read-only`` fixed at start-up: publish_rate, frame_id, record_mcap, rerun
 
 Round trips with the ROS 2 tools (:func:`ros_meaning`, :func:`unchanged`):
@@ -33,7 +35,7 @@ import math
 from typing import Any
 
 import yaml
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.parameter import Parameter, get_parameter_value
 
 from ..core.config import load_yaml
@@ -68,12 +70,12 @@ class NodeParameter:
 
     name: str
     default: Any                    # None: declared but not set
-    kind: str                       # "double", "double[3]", "string", "bool"
+    kind: str                       # "double", "double[3]", "integer", "string", "bool"
     applies: Applies
     description: str
     low: float | None = None
     high: float | None = None
-    optional: bool = False          # may be unset / [] (per-axis forms, box_sides)
+    optional: bool = False          # may be unset / [] (per-axis forms, box_sides, heat_capacity, sde_dt)
     low_excluded: bool = False      # low itself is not allowed (moments, sides, mass: > 0)
 
     def descriptor(self) -> ParameterDescriptor:
@@ -88,6 +90,9 @@ class NodeParameter:
                                 dynamic_typing=self.kind not in ("string", "bool"))
         if self.kind == "double" and self.low is not None and self.high is not None:
             d.floating_point_range = [FloatingPointRange(from_value=self.low, to_value=self.high, step=0.0)]
+        if self.kind == "integer" and self.low is not None:
+            d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(
+                INTEGER_MAX if self.high is None else self.high), step=1)]
         if self.kind == "string":
             d.type = ParameterType.PARAMETER_STRING
         if self.kind == "bool":
@@ -120,9 +125,11 @@ class NodeParameter:
             return "true or false"
         bounds = self.bounds_text()
         rng = "" if not bounds else f" in {bounds}" if bounds[0] in "[(" else f" {bounds}"
-        if self.kind == "double":
-            return f"a double{rng}"
         extra = " (or [] for not set)" if self.optional else ""
+        if self.kind == "integer":
+            return f"an integer{rng}"
+        if self.kind == "double":
+            return f"a double{rng}{extra}"
         return f"3 doubles{rng}{extra}"
 
 
@@ -144,6 +151,14 @@ PUBLISH_RATE_RANGE = (0.1, 1000.0)
 #: 10× the largest factor sustained at 100 Hz (1e5, bench_node.py; 3e5 was not): a margin, reported
 #: by falling_behind when not reached
 REAL_TIME_FACTOR_MAX = 1e6
+#: T: 500× the presets' E_mech ≈ 2.1 and 4500× the Arrhenius barrier 0.22 of case (e), far past the
+#: `thermal` verdict (docs/physics.md); a 10 ms tick there costs what it costs at T = 0 (6.6 µs against
+#: 7.1 µs per tick of case (e), measured): the energy check redoes the drifts of the stiff states
+TEMPERATURE_MAX = 1e3
+#: C: at 1e9 the adiabatic drift factor κ = 1 + 1/(2C) is 1 to 5e-10, the bath (isothermal) limit
+HEAT_CAPACITY_MAX = 1e9
+#: ROS integers are 64-bit signed: seeds up to 2^63 − 1 here (the CLI and sweeps take up to 2^64 − 1)
+INTEGER_MAX = 2**63 - 1
 #: the start-up default of publish_rate (the descriptor's example of the smallest real_time_factor)
 DEFAULT_PUBLISH_RATE = 100.0
 
@@ -204,6 +219,22 @@ DECLARATIONS = (
                   f"{list(EXACT_SOURCE_ROTVEC)} (unstable: e2 exactly on S)"),
     NodeParameter("rtol", _CORE.rtol, "double", RESET, "integrator relative tolerance", *RTOL_RANGE),
     NodeParameter("atol", _CORE.atol, "double", RESET, "integrator absolute tolerance", *ATOL_RANGE),
+    NodeParameter("temperature", _CORE.temperature, "double", RUNTIME,
+                  "temperature T (k_B = 1: an energy); 0 is the deterministic model, T > 0 adds the thermal noise "
+                  "(with d or gamma > 0); an adiabatic body's thermal energy becomes heat_capacity x T at once",
+                  0.0, TEMPERATURE_MAX),
+    NodeParameter("thermal", _CORE.thermal, "string", RESET,
+                  "isothermal (a bath at temperature T) or adiabatic (an isolated body whose thermal energy, "
+                  "heat_capacity x T, grows as it aligns; needs heat_capacity)"),
+    NodeParameter("heat_capacity", _CORE.heat_capacity, "double", RESET,
+                  "heat capacity C of an adiabatic body (thermal energy C x T); set [] to unset",
+                  0.0, HEAT_CAPACITY_MAX, optional=True, low_excluded=True),
+    NodeParameter("seed", _CORE.seed, "integer", RESET,
+                  "key of the random stream at T > 0: the same parameters and seed give the same path", 0.0),
+    NodeParameter("sde_dt", _CORE.sde_dt, "double", RESET,
+                  "largest step of the stochastic integrator (T > 0); not set: 0.18 / the drift's fastest rate; "
+                  "a step beyond 0.5 / that rate is refused; set [] to unset",
+                  0.0, None, optional=True, low_excluded=True),
     NodeParameter("publish_rate", DEFAULT_PUBLISH_RATE, "double", READ_ONLY, "wall-clock ticks per second (Hz)",
                   *PUBLISH_RATE_RANGE),
     NodeParameter("real_time_factor", 1.0, "double", RUNTIME, _real_time_factor_text(), 0.0, REAL_TIME_FACTOR_MAX),
@@ -230,6 +261,8 @@ def _type_error(decl: NodeParameter, param: Parameter) -> ParameterError:
     hint = ""
     if decl.kind == "double" and param.type_ == Parameter.Type.INTEGER:
         hint = f" (send {param.value}.0, not {param.value})"
+    elif decl.kind == "integer" and param.type_ == Parameter.Type.DOUBLE and float(param.value).is_integer():
+        hint = f" (send {int(param.value)}, not {param.value})"
     elif decl.kind == "double[3]" and param.type_ == Parameter.Type.INTEGER_ARRAY:
         values = list(param.value)
         hint = f" (send {[float(v) for v in values]}, not {values})"
@@ -249,6 +282,14 @@ def check_type(decl: NodeParameter, param: Parameter) -> Any:
         if t != Parameter.Type.BOOL:
             raise _type_error(decl, param)
         return bool(param.value)
+    if decl.optional and (t == Parameter.Type.NOT_SET or (t in _ARRAYS and len(param.value) == 0)):
+        return None
+    if decl.kind == "integer":
+        if t != Parameter.Type.INTEGER:
+            raise _type_error(decl, param)
+        if not decl.contains(param.value):
+            raise ParameterError(decl.name, param.value, decl.allowed())
+        return int(param.value)
     if decl.kind == "double":
         if t != Parameter.Type.DOUBLE:
             raise _type_error(decl, param)
@@ -256,8 +297,6 @@ def check_type(decl: NodeParameter, param: Parameter) -> Any:
             raise ParameterError(decl.name, param.value, decl.allowed())
         return param.value
     # double[3]
-    if decl.optional and (t == Parameter.Type.NOT_SET or (t in _ARRAYS and len(param.value) == 0)):
-        return None
     if t != Parameter.Type.DOUBLE_ARRAY or len(param.value) != 3:
         raise _type_error(decl, param)
     values = [float(v) for v in param.value]
@@ -278,7 +317,7 @@ def ros_meaning(decl: NodeParameter, param: Parameter) -> Parameter:
 
     A string sent to a double is that double if ROS reads one in it (``"1e-10"``,
     ``"0.5"``; not ``"3"``, an integer, nor ``"abc"``); to a per-axis parameter, 3
-    such doubles (``"[1e-10, 0.1, 0.1]"``) or, where it may be unset, a YAML null
+    such doubles (``"[1e-10, 0.1, 0.1]"``); to either, where it may be unset, a YAML null
     (``"null"``, ``"~"``) or ``"None"``, returned as NOT_SET. An empty string is a
     string, not a null. Anything else comes back unchanged, for :func:`check_type` to judge.
     """
@@ -289,10 +328,10 @@ def ros_meaning(decl: NodeParameter, param: Parameter) -> Parameter:
         value = None if text == _NONE_TEXT else load_yaml(text)
     except yaml.YAMLError:
         return param
-    if decl.kind == "double":
-        return Parameter(param.name, Parameter.Type.DOUBLE, value) if _is_double(value) else param
     if decl.optional and value is None:
         return Parameter(param.name, Parameter.Type.NOT_SET)
+    if decl.kind == "double":
+        return Parameter(param.name, Parameter.Type.DOUBLE, value) if _is_double(value) else param
     if isinstance(value, list) and len(value) == 3 and all(_is_double(v) for v in value):
         return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, value)
     return param

@@ -43,8 +43,9 @@ from .records import PARAMETERS_METADATA, BagTopic, RecordedEvent, RunData
 
 #: the node's topics a run is read back from (relative names, from the topic table)
 READ_TOPICS = tuple(t.name for t in (messages.POSE, messages.PRINCIPAL_MOMENTS, messages.INERTIA,
-                                     messages.ENERGY, messages.EVENTS, messages.MARKERS))
-ARRAY_TOPICS = (messages.PRINCIPAL_MOMENTS.name, messages.INERTIA.name, messages.ENERGY.name)
+                                     messages.ENERGY, messages.TEMPERATURE, messages.EVENTS, messages.MARKERS))
+ARRAY_TOPICS = (messages.PRINCIPAL_MOMENTS.name, messages.INERTIA.name, messages.ENERGY.name,
+                messages.TEMPERATURE.name)
 
 NOT_MCAP = "an MCAP file (ROS 2 profile, CDR messages)"
 MAGIC = b"\x89MCAP0\r\n"
@@ -908,8 +909,8 @@ def _parameters(scan: McapScan) -> tuple[np.ndarray, float] | None:
             try:
                 params = json.loads(record.metadata["parameters"])
                 s, mass = np.array(params["angular_momentum"], dtype=float), float(params["mass"])
-                if s.shape == (3,) and np.all(np.isfinite(s)) and np.any(s) and math.isfinite(mass) and mass > 0:
-                    return s / np.linalg.norm(s), mass
+                if s.shape == (3,) and np.all(np.isfinite(s)) and math.isfinite(mass) and mass > 0:
+                    return messages.unit_or_zero(s), mass     # S = 0 (at T > 0): no S arrow
             except (ValueError, KeyError, TypeError):   # metadata records carry no CRC
                 pass
             scan.damage.append("the run's parameters record does not read: S and the mass are taken from the "
@@ -975,7 +976,7 @@ def _body(params: tuple[np.ndarray, float] | None, collected: _RunCollector) -> 
     v = np.array([tip.x, tip.y, tip.z])
     moments = collected.series[messages.PRINCIPAL_MOMENTS.name]
     mass = mass_of_box(np.asarray(moments[key]), [scale.x, scale.y, scale.z]) if key in moments else 1.0
-    return v / np.linalg.norm(v), mass
+    return messages.unit_or_zero(v), mass
 
 
 def _run_offsets(keys: list[tuple[int, int]]) -> tuple[np.ndarray, dict[int, float]]:
@@ -1012,6 +1013,12 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
         raise ParameterError("mcap", str(path), "a recording of sim_node's topics (pose, principal_moments, "
                              "inertia and energy at matching times); " + scan.one_line())
     s_hat, mass = _body(_parameters(scan), collected)
+    # ~/temperature: [T] or [T, ℰ] per tick; NaN where a tick has none (recordings made before the topic)
+    temperature = collected.series[messages.TEMPERATURE.name]
+    thermal = np.full((len(keys), 2), np.nan)
+    for row, k in enumerate(keys):
+        values = temperature.get(k, ())
+        thermal[row, :min(len(values), 2)] = values[:2]
     timeline, offset = _run_offsets(keys)
     placed = sorted((RecordedEvent(t * 1e-9 + offset.get(r, 0.0), e, r) for r, t, e in collected.events),
                     key=lambda e: (e.t, e.run))
@@ -1021,7 +1028,7 @@ def read_run(path: str | Path) -> tuple[RunData, McapScan]:
         moments=np.array([moments[k] for k in keys]),
         inertia=np.array([inertia[k] for k in keys]),
         energies=np.array([energy[k] for k in keys]),
-        s_hat=s_hat, mass=mass, events=placed,
+        s_hat=s_hat, mass=mass, events=placed, temperature=thermal[:, 0], thermal_energy=thermal[:, 1],
     )
     return data, scan
 

@@ -41,7 +41,8 @@ class RunData:
     """A run's ticks as arrays (all runs of a recording, one after the other), and its events.
 
     ``energies`` holds the columns of ``~/energy`` (:data:`ENERGY_LABELS`, read
-    them by name with :meth:`energy`).
+    them by name with :meth:`energy`); ``temperature`` and ``thermal_energy`` those of
+    ``~/temperature`` (NaN where a tick has none: a recording from before that topic, or ℰ of a bath).
     """
 
     t: np.ndarray
@@ -52,6 +53,13 @@ class RunData:
     s_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     mass: float = 1.0
     events: list[RecordedEvent] = dataclasses.field(default_factory=list)
+    temperature: np.ndarray | None = None      # (n,); None: NaN throughout
+    thermal_energy: np.ndarray | None = None   # (n,); None: NaN throughout
+
+    def __post_init__(self) -> None:
+        for name in ("temperature", "thermal_energy"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(self.t.size, np.nan))
 
     def __len__(self) -> int:
         return self.t.size
@@ -64,7 +72,8 @@ class RunData:
         """The ticks ``rows`` (a slice or mask), with ``events`` (default: all)."""
         return dataclasses.replace(self, t=self.t[rows], quaternion=self.quaternion[rows],
                                    moments=self.moments[rows], inertia=self.inertia[rows],
-                                   energies=self.energies[rows],
+                                   energies=self.energies[rows], temperature=self.temperature[rows],
+                                   thermal_energy=self.thermal_energy[rows],
                                    events=self.events if events is None else events)
 
     @property

@@ -13,6 +13,8 @@ Entities (timeline ``sim_time``, simulation seconds):
 * ``world/angular_momentum`` Arrows3D along Ŝ (static)
 * ``plots/e1/{x,y,z}`` … ``plots/e3``; ``plots/energy/{K_rot,K_dil}``;
   ``plots/moments/M1..3``; ``plots/inertia/I1..3``: Scalars (Fig. 2)
+* ``plots/temperature/T`` and, for an adiabatic body, ``plots/energy/E_thermal``
+  (ℰ = C T): Scalars of ``~/temperature``, where the recording has them
 * ``events``: TextLog of flips, relaxation, blow-ups
 """
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from ..core.analysis import EventKind
 from ..core.parameters import box_sides_of_moments
-from ..ros.messages import event_text
+from ..ros.messages import ADIABATIC_TEMPERATURE_LABELS, event_text
 from .records import RunData
 
 APP_ID = "quasirigid_sim"
@@ -39,6 +41,9 @@ TRACE_ALPHAS = (50, 120, 255)
 BOX_SCALE = 0.3
 #: the energies plotted (Fig. 2), by their ~/energy labels
 PLOTTED_ENERGIES = ("K_rot", "K_dil")
+#: T and an adiabatic body's thermal energy, by their ~/temperature labels
+TEMPERATURE_LABEL, THERMAL_ENERGY_LABEL = ADIABATIC_TEMPERATURE_LABELS
+THERMAL_COLOURS = ((240, 120, 30), (240, 70, 70))
 
 
 
@@ -59,6 +64,7 @@ def blueprint() -> Any:
                 rrb.TimeSeriesView(origin="plots/energy", name="K_rot, K_dil"),
                 rrb.TimeSeriesView(origin="plots/moments", name="central moments M"),
                 rrb.TimeSeriesView(origin="plots/inertia", name="inertia I"),
+                rrb.TimeSeriesView(origin="plots/temperature", name="temperature T"),
             ),
             column_shares=[3, 2],
         ),
@@ -91,6 +97,9 @@ def _static(rec: Any, s_hat: np.ndarray) -> None:
                static=True, recording=rec)
     for name, colour in zip(PLOTTED_ENERGIES, ((230, 230, 230), (170, 80, 230)), strict=True):
         rr.log(f"plots/energy/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True, recording=rec)
+    for path, name, colour in ((f"plots/temperature/{TEMPERATURE_LABEL}", TEMPERATURE_LABEL, THERMAL_COLOURS[0]),
+                               (f"plots/energy/{THERMAL_ENERGY_LABEL}", THERMAL_ENERGY_LABEL, THERMAL_COLOURS[1])):
+        rr.log(path, rr.SeriesLines(colors=[colour], names=[name]), static=True, recording=rec)
     for group, label in (("moments", "M"), ("inertia", "I")):
         for a, colour in enumerate(AXIS_COLOURS):
             rr.log(f"plots/{group}/{label}{a + 1}", rr.SeriesLines(colors=[colour], names=[f"{label}{a + 1}"]),
@@ -158,6 +167,12 @@ def send_run(rec: Any, data: RunData, *, static: bool = True, trace_every: int =
                         columns=rr.Scalars.columns(scalars=data.moments[:, a]), recording=rec)
         rr.send_columns(f"plots/inertia/I{a + 1}", indexes=[times],
                         columns=rr.Scalars.columns(scalars=data.inertia[:, a]), recording=rec)
+    for path, values in ((f"plots/temperature/{TEMPERATURE_LABEL}", data.temperature),
+                         (f"plots/energy/{THERMAL_ENERGY_LABEL}", data.thermal_energy)):
+        known = np.isfinite(values)   # NaN: not recorded (an older file), or ℰ of a bath
+        if known.any():
+            rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=data.t[known])],
+                            columns=rr.Scalars.columns(scalars=values[known]), recording=rec)
     for recorded in data.events:
         rr.set_time(TIMELINE, duration=recorded.t, recording=rec)
         level = "ERROR" if recorded.event.kind == EventKind.BLOW_UP else "INFO"

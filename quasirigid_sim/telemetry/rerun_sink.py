@@ -40,9 +40,11 @@ class _Tick(NamedTuple):
     moments: np.ndarray
     inertia: np.ndarray
     energies: np.ndarray
+    temperature: np.ndarray
+    thermal_energy: np.ndarray     # NaN in a bath (the Sample's None)
 
 
-_WIDTHS = (4, 3, 3, len(ENERGY_LABELS))
+_WIDTHS = (4, 3, 3, len(ENERGY_LABELS), 1, 1)
 
 
 def parse_rerun_spec(spec: str) -> tuple[str, str]:
@@ -145,9 +147,10 @@ class RerunSink:
         if not self._pending and not self._events:
             return
         ticks = self._history + self._pending
-        columns = [np.array([getattr(k, f) for k in ticks]).reshape(len(ticks), width)
-                   for f, width in zip(_Tick._fields[1:], _WIDTHS, strict=True)]
-        data = RunData(np.array([k.t for k in ticks]), *columns, self.s_hat, self.mass, self._events)
+        columns = {f: np.array([getattr(k, f) for k in ticks]).reshape((len(ticks), width) if width > 1 else -1)
+                   for f, width in zip(_Tick._fields[1:], _WIDTHS, strict=True)}
+        data = RunData(np.array([k.t for k in ticks]), **columns, s_hat=self.s_hat, mass=self.mass,
+                       events=self._events)
         send_run(self.rec, data, static=not self._static_sent, log_from=len(self._history))
         self._static_sent = True
         self._history = ticks[-TRACE_HISTORY:]
