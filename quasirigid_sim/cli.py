@@ -255,7 +255,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
 def _add_replay(sub: Any) -> None:
     replay = sub.add_parser("replay", help="MCAP recording → rerun recording with a blueprint",
                             description="Build a rerun recording of the tumbling body, its principal "
-                            "axes and their traces, and the curves of Fig. 2 from an MCAP file "
+                            "axes and their traces, the curves of Fig. 2 and the temperature from an MCAP file "
                             "written by sim_node, recorder_node or 'run --mcap'. Only messages whose chunk CRC "
                             "verifies are used; exit 1 if damaged chunks had to be left out (the rest is "
                             "written), 2 if nothing is intact.")

@@ -126,3 +126,31 @@ def test_a_body_without_spin_at_t_above_0_publishes_finite_markers_and_draws_t_l
     verify = rerun_cli("rrd", "verify", rrd)
     assert verify.returncode == 0, verify.stdout + verify.stderr
     assert "Scalars:scalars" in entity_columns(rrd).get("/plots/temperature/T", set())
+
+
+def test_seed_takes_effect_at_reset_the_same_seed_the_same_path_and_a_too_large_step_is_refused(
+        probe, start_node, tmp_path):
+    from std_srvs.srv import Trigger
+
+    path = tmp_path / "seeds.mcap"
+    node = start_node({"temperature": 0.02, "seed": 7, "real_time_factor": 10.0, "record_mcap": str(path)})
+    c = Collector(probe, {NS + "temperature", "/clock"})
+    c.wait_matched()
+    (result,) = set_parameters(probe, {"sde_dt": 1.0})      # case (e)'s fastest rate allows 0.5 / 9.6
+    assert not result.successful and "'sde_dt'" in result.reason and "h·|λ| ≤ 0.5" in result.reason, result.reason
+    for seed in (7, 8):          # the same seed again, then another one
+        more(c, 120)
+        if seed == 8:
+            (result,) = set_parameters(probe, {"seed": 8})
+            assert result.successful, result.reason
+        assert call(probe, Trigger, NS + "reset", Trigger.Request()).success
+    more(c, 120)
+    assert node.stop() == 0, node.log()
+    poses = [m.pose.orientation for m in written(path)[NS + "pose"]]
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in written(path)[NS + "pose"]]
+    starts = [0] + [i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1]]
+    assert len(starts) == 3, starts
+    runs = [np.array([[q.w, q.x, q.y, q.z] for q in poses[a:a + 100]]) for a in starts]
+    assert all(len(r) == 100 for r in runs)
+    assert np.array_equal(runs[0], runs[1])                  # seed 7 twice: the same path, bit for bit
+    assert np.max(np.abs(runs[0] - runs[2])) > 1e-3          # seed 8: another path
