@@ -1,6 +1,6 @@
 """Damaged recordings (issue 13, items 8-9): everything intact is salvaged, nothing damaged passes as good.
 
-Every file here is a real ``quasirigid-sim run --mcap`` recording (50 time units, 9009 messages in three
+Every file here is a real ``quasirigid-sim run --mcap`` recording (50 time units, 10 010 messages in four
 zstd chunks, or more when the writer's half-second flush falls inside the run on a loaded machine),
 damaged byte by byte the way storage damages files; what replay and recover make of it is checked against
 the undamaged file read by mcap's own reader (CRCs validated) and by rosbags.
@@ -24,9 +24,12 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from quasirigid_sim.cli import main
+from quasirigid_sim.ros.messages import EVENTS, TOPICS
 from quasirigid_sim.telemetry.mcap_read import read_run
 
-pytestmark = pytest.mark.slow     # each test reads and recovers a 9009-message file, 1.5-4 s
+#: 1001 ticks (t = 0..50 every 0.05), one message on every topic but ~/events each (markers too, at 20 Hz)
+MESSAGES = 1001 * sum(t is not EVENTS for t in TOPICS)
+pytestmark = pytest.mark.slow     # each test reads and recovers a 10 010-message file, 1.5-4 s
 
 #: a chunk record: opcode, length, start, end, uncompressed size, CRC, then the compression string
 _CHUNK_FIXED = 1 + 8 + 8 + 8 + 8 + 4
@@ -60,7 +63,7 @@ def original(tmp_path_factory) -> tuple[Path, Layout]:
     path = tmp_path_factory.mktemp("damaged") / "run50.mcap"
     assert main(["run", "--t-end", "50", "--dt-out", "0.05", "--mcap", str(path), "--no-progress"]) == 0
     layout = _layout(path)
-    assert len(layout.chunks) >= 3 and len(layout.messages) == 9009   # the issue's file (3 chunks unloaded)
+    assert len(layout.chunks) >= 3 and len(layout.messages) == MESSAGES   # the issue's file (3 chunks unloaded, 4 with ~/temperature)
     return path, layout
 
 
@@ -153,12 +156,12 @@ def test_a_flipped_bit_that_still_decompresses_is_left_out_named_and_not_launder
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
         assert rc == 1, text                                  # data had to be dropped
         assert "damaged" in text and "complete" not in text, text
-        assert f"salvaged {9009 - lost} of 9009 messages" in text, text   # the summary's count
+        assert f"salvaged {MESSAGES - lost} of {MESSAGES} messages" in text, text   # the summary's count
         assert re.search(rf"chunk 1 of {n} .*{_span(first)}.*CRC.*{lost} messages lost", text), text
         assert "Traceback" not in text
     # only verified messages are written: each one byte for byte one of the original's
     got, count = _read_back(out)
-    assert got <= layout.messages and len(got) == count == 9009 - lost
+    assert got <= layout.messages and len(got) == count == MESSAGES - lost
     assert got == layout.messages - _keys(layout, 0)
     # replay: the ticks of the two intact chunks, on their own simulation times (not moved to t = 0)
     complete, _ = read_run(path)
@@ -179,9 +182,9 @@ def test_a_damaged_compression_field_is_named_and_the_data_it_verifies_kept(orig
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
         assert rc == 0, text                                   # nothing dropped: the CRC vouches for it
         assert "damaged" in text and "complete" not in text and "compression" in text, text
-        assert f"chunk 2 of {len(layout.chunks)}" in text and "9009 of 9009" in text, text
+        assert f"chunk 2 of {len(layout.chunks)}" in text and f"{MESSAGES} of {MESSAGES}" in text, text
     got, count = _read_back(out)
-    assert got == layout.messages and count == 9009
+    assert got == layout.messages and count == MESSAGES
     complete, _ = read_run(path)
     data, _ = read_run(bad)
     np.testing.assert_array_equal(data.t, complete.t)
@@ -214,7 +217,7 @@ def test_duplicated_or_swapped_chunks_read_as_the_one_run_that_was_written(origi
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
         assert rc == 0, text                                   # nothing lost
-        assert "damaged" in text and "complete" not in text and "9009 of 9009" in text, text
+        assert "damaged" in text and "complete" not in text and f"{MESSAGES} of {MESSAGES}" in text, text
         assert ("duplicate" if damage is _duplicated else "order") in text, text
     complete, _ = read_run(path)
     data, _ = read_run(bad)
@@ -223,7 +226,7 @@ def test_duplicated_or_swapped_chunks_read_as_the_one_run_that_was_written(origi
     np.testing.assert_array_equal(data.t, complete.t)
     np.testing.assert_array_equal(data.quaternion, complete.quaternion)
     got, count = _read_back(out)
-    assert got == layout.messages and count == 9009
+    assert got == layout.messages and count == MESSAGES
 
 
 def test_a_chunk_cut_out_of_the_file_is_caught_by_the_summarys_counts(original, tmp_path, capsys):
@@ -232,9 +235,9 @@ def test_a_chunk_cut_out_of_the_file_is_caught_by_the_summarys_counts(original, 
     lost = len(layout.per_chunk[1])
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
-        assert rc == 1 and "damaged" in text and f"salvaged {9009 - lost} of 9009" in text, text
+        assert rc == 1 and "damaged" in text and f"salvaged {MESSAGES - lost} of {MESSAGES}" in text, text
     got, _ = _read_back(out)
-    assert got <= layout.messages and len(got) == 9009 - lost
+    assert got <= layout.messages and len(got) == MESSAGES - lost
 
 
 # item 9: salvage goes past a bad record
@@ -247,13 +250,13 @@ def test_five_flipped_bytes_in_the_first_chunk_lose_that_chunk_only(original, tm
     for _ in range(5):
         damaged[_data_offset(first) + rng.randrange(first.compressed_size)] ^= 0xFF
     bad = _write(tmp_path, "five", damaged)
-    lost = len(layout.per_chunk[0])      # 9009 - lost = 5256 in the issue's three chunks
+    lost = len(layout.per_chunk[0])      # MESSAGES - lost = 5256 in the issue's three chunks
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
-        assert rc == 1 and f"salvaged {9009 - lost} of 9009 messages" in text, text
+        assert rc == 1 and f"salvaged {MESSAGES - lost} of {MESSAGES} messages" in text, text
         assert re.search(rf"chunk 1 of {len(layout.chunks)} .*{_span(first)}.*{lost} messages lost", text), text
     got, count = _read_back(out)
-    assert got == layout.messages - _keys(layout, 0) and count == 9009 - lost
+    assert got == layout.messages - _keys(layout, 0) and count == MESSAGES - lost
     complete, _ = read_run(path)
     data, _ = read_run(bad)
     np.testing.assert_array_equal(data.t, _ticks_outside(complete, [first]))
@@ -277,12 +280,12 @@ def test_a_destroyed_chunk_header_is_skipped_to_the_next_chunk(original, tmp_pat
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
         assert rc == 1 and "damaged" in text, text
-        assert f"salvaged {9009 - lost}" in text, text
+        assert f"salvaged {MESSAGES - lost}" in text, text
         # named by the index, or bounded by its neighbours' times when there is none
         when = _span(second) if summary else f"{first.message_end_time * 1e-9:.3f}–{third.message_start_time * 1e-9:.3f} s"
         assert re.search(rf"{second.chunk_start_offset}.*{when}.*{lost} messages lost", text), text
     got, count = _read_back(out)
-    assert got == layout.messages - _keys(layout, 1) and count == 9009 - lost
+    assert got == layout.messages - _keys(layout, 1) and count == MESSAGES - lost
 
 
 def _metadata_indexes(layout: Layout) -> list:
@@ -330,10 +333,10 @@ def test_flipped_bytes_in_a_schema_text_lose_only_their_chunk(original, tmp_path
     lost = len(layout.per_chunk[0])
     rc_replay, replayed, rc_recover, recovered, out = _replay_and_recover(capsys, tmp_path, bad)
     for rc, text in ((rc_replay, replayed), (rc_recover, recovered)):
-        assert rc == 1 and f"salvaged {9009 - lost} of 9009" in text, text
+        assert rc == 1 and f"salvaged {MESSAGES - lost} of {MESSAGES}" in text, text
         assert "without its summary" not in text and "UnicodeDecodeError" not in text, text
     got, count = _read_back(out)
-    assert len(got) == count == 9009 - lost and got <= layout.messages
+    assert len(got) == count == MESSAGES - lost and got <= layout.messages
 
 
 def _utf8(raw: bytes) -> bool:

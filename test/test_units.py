@@ -108,7 +108,8 @@ def test_mcap_writer_writes_a_file_an_independent_reader_decodes(tmp_path):
     with open(path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
-        assert summary.statistics.message_count == 20 * 9
+        # every topic but ~/events, markers included (the first build of each builder: every tick here)
+        assert summary.statistics.message_count == 20 * sum(t is not messages.EVENTS for t in messages.TOPICS)
         poses = [(m.log_time, msg) for _, c, m, msg in reader.iter_decoded_messages(topics=[names["~/pose"]])]
     assert len(poses) == 20 and poses[-1][0] == 200_000_000
     assert poses[-1][1].header.stamp.nanosec == 200_000_000
