@@ -22,8 +22,10 @@ from sweep_support import write_spec as _write
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.cli import main
+from quasirigid_sim.core.batch import Bodies, run_batch
 from quasirigid_sim.core.dop853 import SolverStatus
 from quasirigid_sim.core.integrator import failure_reason
+from quasirigid_sim.core.layout import SUMMARY
 from quasirigid_sim.core.summary import Verdict
 from quasirigid_sim.sweep import SpecError, parse_spec, run_sweep
 
@@ -115,6 +117,24 @@ def test_a_thermal_point_has_its_own_path_whatever_the_chunking(tmp_path):
         assert np.array_equal(a[name].values, b[name].values, equal_nan=a[name].dtype.kind == "f"), name
     # and the points' paths differ: the last point's state is not the first's
     assert not np.array_equal(a["M_final"].values[0], a["M_final"].values[-1])
+
+
+def test_temperature_and_seed_are_axes_and_each_point_is_its_own_run(tmp_path):
+    spec = {"base": {"preset": "case_e", "t_end": 10.0}, "axes": {"temperature": [0.0, 0.02], "seed": [1, 2]}}
+    out = tmp_path / "t.zarr"
+    run_sweep(parse_spec(spec), out, progress=False)
+    ds = _open(out)
+    assert ds["temperature_final"].values.tolist() == [[0.0, 0.0], [0.02, 0.02]]
+    angle = ds["final_precession_angle"].values
+    assert angle[0, 0] == angle[0, 1] and angle[1, 0] != angle[1, 1]   # the seed matters at T > 0 only
+    sweep = parse_spec(spec)
+    params = [sweep.parameters(i) for i in range(4)]
+    assert [p.seed for p in params] == [1, 2, 1, 2]
+    rows = run_batch(Bodies.from_parameters(params, streams=np.arange(4)), sweep.t_end, sweep.dt_out, sweep.settings)
+    assert np.array_equal(rows[:, SUMMARY.offset("final_precession_angle")], angle.ravel())
+    refused = tmp_path / "bad.yaml"
+    refused.write_text(yaml.safe_dump({**spec, "axes": {"seed": [1.5]}}))
+    assert main(["sweep", str(refused), "--out", str(tmp_path / "bad.zarr")]) == 2
 
 
 @pytest.mark.parametrize("spec, key", [

@@ -47,7 +47,8 @@ if TYPE_CHECKING:   # the compiled core loads when a spec is parsed, not when th
     from ..core.summary import DetectorSettings
 
 PER_AXIS = ("d", "gamma", "sigma", "rest_moments", "box_sides")
-SCALARS = ("d", "gamma", "sigma", "mass", "rtol", "atol", "angular_momentum_norm", "tilt")
+SCALARS = ("d", "gamma", "sigma", "mass", "rtol", "atol", "angular_momentum_norm", "tilt", "temperature",
+           "heat_capacity", "seed")
 AXIS_NAMES = SCALARS + tuple(f"{k}{i}" for k in PER_AXIS for i in (1, 2, 3))
 DESIGNS = ("lhs", "random")
 #: thresholds a spec may set (degrees are converted; the others are DetectorSettings' names) and their
@@ -258,6 +259,8 @@ def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
             values["angular_momentum"] = (s / np.linalg.norm(s) * value).tolist()
         elif name == "tilt":
             values["initial_rotvec"] = [math.pi / 2, 0.0, value]
+        elif name == "seed":   # a coordinate is a float: an integral one is the seed (exact below 2^53)
+            values[name] = int(value) if float(value).is_integer() and abs(value) < 2.0 ** 53 else value
         else:
             values[name] = value
     for key in ("d", "gamma", "sigma"):
