@@ -33,8 +33,10 @@ def golden():
 #: what thermal fluctuations added after f7f864d: summary columns (0 at T = 0, held by test_thermal_t0)
 #: and parameters appended to the packed vector
 THERMAL_COLUMNS = ("temperature_final", "drift_fallbacks")
+#: what issue 16 appended (docs/physics.md, "Tail rate of a lightly damped shape"; held by test_batch)
+THEORY_COLUMNS = ("tail_rate_theory", "tail_theory")
 GOLDEN_COLUMNS = np.concatenate([np.arange(L.N_SUMMARY)[L.SUMMARY.slice(f.name)] for f in L.SUMMARY.fields
-                                 if f.name not in THERMAL_COLUMNS])
+                                 if f.name not in THERMAL_COLUMNS + THEORY_COLUMNS])
 
 
 def _golden_columns(rows: np.ndarray) -> np.ndarray:

@@ -68,14 +68,15 @@ from .dop853 import (
     step_factor,
 )
 from .equations import apply_moment_bound, rhs_lanes
-from .layout import N_OBSERVER, N_PARAMS, N_STATE, SHAPE_0
+from .layout import N_OBSERVER, N_PARAMS, N_STATE, SHAPE_RATE_0
 from .parameters import ParameterError
 from .summary import G_RELAXED_ANGLE, angular_momentum_norm, finish, init_observer, observe, relaxed_cosine
 
 #: most lanes a workspace may have
 MAX_LANES = 64
-#: components the observer reads (q, r): the batch's dense output computes no more
-N_OBSERVED = SHAPE_0 + 3
+#: components the observer reads (q, r, v: v for the tail-rate theory's κ̇): the batch's dense output computes
+#: no more
+N_OBSERVED = SHAPE_RATE_0 + 3
 #: rounds of one sample per lane after a step, before a lane's remaining samples go across its own samples
 ROUNDS = 4
 #: the modes of the driver (types: numba compiles each without the others' code): the batch, the single

@@ -155,6 +155,11 @@ SUMMARY = Record(
           constant="S_FALLBACKS"),
     Field("t_final", "time the run ended (t_end unless it stopped early)", "time", stored=False,
           constant="S_T_FINAL"),
+    # appended, so that no earlier field moves (docs/physics.md, "Tail rate of a lightly damped shape")
+    Field("tail_rate_theory", "tail rate the averaged linear theory of a lightly damped shape predicts for the "
+          "fit's window (NaN unless tail_theory is ok)", "1/time", constant="S_TAIL_RATE_THEORY"),
+    Field("tail_theory", "whether tail_rate_theory applies, and if not why", dtype="int8",
+          constant="S_TAIL_THEORY"),
 )
 N_SUMMARY = SUMMARY.size
 
@@ -181,6 +186,16 @@ OBSERVER = Record(
     Field("fit_stx", "sum of (t - t0) ln(amplitude)", "time", constant="O_STX"),
     Field("fit_x_first", "ln(amplitude) at the first sample of the fit", constant="O_X_FIRST"),
     Field("fit_x_last", "ln(amplitude) at the last sample of the fit", constant="O_X_LAST"),
+    # the tail-rate theory's window sums, restarted with the fit (docs/physics.md, "Tail rate of a lightly
+    # damped shape"): a = 1/I2 - 1/I1, b = 1/I3 - 1/I1, q = kappa_dot cos 2phi, r the damping ratio
+    Field("theory_n2", "e2.S_hat at the first sample of the fit", constant="O_TH_N2"),
+    Field("theory_n3", "e3.S_hat at the first sample of the fit", constant="O_TH_N3"),
+    Field("theory_tau", "t - t0 at the last sample of the fit", "time", constant="O_TH_TAU"),
+    Field("theory_sa", "sums of a, a (t - t0), a (t - t0)^2", "1/moment", width=3, constant="O_TH_SA"),
+    Field("theory_sb", "sums of b, b (t - t0), b (t - t0)^2", "1/moment", width=3, constant="O_TH_SB"),
+    Field("theory_sq", "sums of q, q (t - t0), q (t - t0)^2", "1/time", width=3, constant="O_TH_SQ"),
+    Field("theory_r_min", "least damping ratio of the precession over the fit", constant="O_TH_RMIN"),
+    Field("theory_r_max", "largest damping ratio of the precession over the fit", constant="O_TH_RMAX"),
 )
 N_OBSERVER = OBSERVER.size
 

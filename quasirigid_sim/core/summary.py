@@ -67,9 +67,18 @@ from .layout import (
     O_STX,
     O_SX,
     O_T0,
+    O_TH_N2,
+    O_TH_N3,
+    O_TH_RMAX,
+    O_TH_RMIN,
+    O_TH_SA,
+    O_TH_SB,
+    O_TH_SQ,
+    O_TH_TAU,
     O_X_FIRST,
     O_X_LAST,
     O_ZC,
+    P_D,
     P_S,
     P_TEMPERATURE,
     S_E_DIFFUSION,
@@ -91,9 +100,13 @@ from .layout import (
     S_T_FINAL,
     S_TAIL_FIT,
     S_TAIL_RATE,
+    S_TAIL_RATE_THEORY,
+    S_TAIL_THEORY,
     S_TEMPERATURE,
     S_V_EL,
     S_VERDICT,
+    SHAPE_0,
+    SHAPE_RATE_0,
 )
 
 
@@ -130,6 +143,25 @@ class TailFit(enum.IntEnum):
         return self.name.lower()
 
 
+class TailTheory(enum.IntEnum):
+    """Whether ``tail_rate_theory`` applies (docs/physics.md, "Tail rate of a lightly damped shape")."""
+
+    OK = 0
+    PARAMETRIC = 1          # the shape pumps the precession: |P_w| > PARAMETRIC_LIMIT·Λ_ext
+    EXCEPTIONAL_POINT = 2   # the damping ratio r(t) crosses 1 inside the fit's window
+    NO_FIT = 3              # tail_fit is not ok: no window to predict
+    THERMAL = 4             # a run with thermal noise (T > 0 or adiabatic): the theory is deterministic
+
+    @property
+    def label(self) -> str:
+        """Lower-case name."""
+        return self.name.lower()
+
+
+#: pumping P_w allowed, as a fraction of the predicted rate (docs/physics.md, "Validity criterion")
+PARAMETRIC_LIMIT = 0.02
+
+
 @dataclasses.dataclass
 class DetectorSettings:
     """Thresholds of the flip, relaxation and tail-fit criteria."""
@@ -159,6 +191,7 @@ FIT_IDLE, FIT_RUNNING, FIT_FROZEN = 0.0, 1.0, 2.0
 (_V_FLIPPING, _V_RELAXED, _V_PRECESSING, _V_INTERMEDIATE, _V_MINOR, _V_BLEW_UP, _V_UNFINISHED, V_NO_SPIN,
  V_THERMAL) = (int(v) for v in Verdict)
 _F_OK, _F_NOT_REACHED, _F_TOO_SHORT, _F_NOT_RELAXING = (int(v) for v in TailFit)
+_T_OK, _T_PARAMETRIC, _T_EXCEPTIONAL_POINT, _T_NO_FIT, T_THERMAL = (int(v) for v in TailTheory)
 
 
 def new_observer() -> np.ndarray:
@@ -292,8 +325,12 @@ def _observe_relaxation(o, S, lane, t, below, hold):  # pragma: no cover - compi
 
 @inline_kernel
 def _observe_tail(o, S, lane, t, amplitude, g):  # pragma: no cover - compiled
-    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max]."""
+    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max].
+
+    Returns t − t0 of the sample if the fit took it, else −1.
+    """
     fit = o[O_FIT * S + lane]
+    tau = -1.0
     if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
         o[O_FIT * S + lane] = FIT_IDLE
         o[O_N * S + lane] = 0.0
@@ -317,6 +354,54 @@ def _observe_tail(o, S, lane, t, amplitude, g):  # pragma: no cover - compiled
             o[O_FIT * S + lane] = FIT_RUNNING
     elif fit == FIT_RUNNING:
         o[O_FIT * S + lane] = FIT_FROZEN           # at the round-off floor: keep what was fitted
+    return tau
+
+
+@inline_kernel
+def _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pragma: no cover - compiled
+    """The tail-rate theory's window sums at a sample the fit took (τ = t − t0; docs/physics.md,
+    "Tail rate of a lightly damped shape"): a, b, the pumping q = κ̇ cos 2φ and the damping ratio r.
+
+    They restart with the fit (its first sample) and freeze with it. About 40 flops, 7
+    divisions, no transcendental.
+    """
+    u0, u1, u2 = 1.0 / i0, 1.0 / i1, 1.0 / i2
+    a, b = u1 - u0, u2 - u0
+    # κ = ¼ ln(a/b): κ̇ from Ṁ_α = 2 r_α v_α, İ_α = 4 (ΣṀ − Ṁ_α), d(1/I_α)/dt = −İ_α/I_α²
+    m0 = 2.0 * y[SHAPE_0 * S + j] * y[SHAPE_RATE_0 * S + j]
+    m1 = 2.0 * y[(SHAPE_0 + 1) * S + j] * y[(SHAPE_RATE_0 + 1) * S + j]
+    m2 = 2.0 * y[(SHAPE_0 + 2) * S + j] * y[(SHAPE_RATE_0 + 2) * S + j]
+    mt = m0 + m1 + m2
+    du0 = -4.0 * u0 * u0 * (mt - m0)
+    kappa_dot = 0.25 * ((-4.0 * u1 * u1 * (mt - m1) - du0) / a - (-4.0 * u2 * u2 * (mt - m2) - du0) / b)
+    ya, zb = a * n1 * n1, b * n2 * n2
+    q = kappa_dot * (ya - zb) / (ya + zb)              # κ̇ cos 2φ
+    d2, d3 = p[(P_D + 1) * S + lane], p[(P_D + 2) * S + lane]
+    s2 = s_norm * s_norm
+    half_trace = 0.5 * s2 * (a * d3 + b * d2)
+    r = half_trace * half_trace / (s2 * a * b * (1.0 + d2 * d3 * s2))
+    if o[O_N * S + lane] == 1.0:   # the fit's first sample
+        o[O_TH_N2 * S + lane] = n1
+        o[O_TH_N3 * S + lane] = n2
+        for k in range(3):
+            o[(O_TH_SA + k) * S + lane] = 0.0
+            o[(O_TH_SB + k) * S + lane] = 0.0
+            o[(O_TH_SQ + k) * S + lane] = 0.0
+        o[O_TH_RMIN * S + lane] = r
+        o[O_TH_RMAX * S + lane] = r
+    tt = tau * tau
+    o[O_TH_TAU * S + lane] = tau
+    o[O_TH_SA * S + lane] += a
+    o[(O_TH_SA + 1) * S + lane] += a * tau
+    o[(O_TH_SA + 2) * S + lane] += a * tt
+    o[O_TH_SB * S + lane] += b
+    o[(O_TH_SB + 1) * S + lane] += b * tau
+    o[(O_TH_SB + 2) * S + lane] += b * tt
+    o[O_TH_SQ * S + lane] += q
+    o[(O_TH_SQ + 1) * S + lane] += q * tau
+    o[(O_TH_SQ + 2) * S + lane] += q * tt
+    o[O_TH_RMIN * S + lane] = min(o[O_TH_RMIN * S + lane], r)
+    o[O_TH_RMAX * S + lane] = max(o[O_TH_RMAX * S + lane], r)
 
 
 @inline_kernel
@@ -331,7 +416,9 @@ def observe(o, S, lane, t, y, j, p, s_norm, g, cos_relaxed):  # pragma: no cover
     _observe_relaxation(o, S, lane, t, below_relaxed_angle(min(abs(n0), 1.0), cos_relaxed, g[G_RELAXED_ANGLE]),
                         g[G_HOLD])
     amplitude, _, _ = polhode(n0, n1, n2, i0, i1, i2)
-    _observe_tail(o, S, lane, t, amplitude, g)
+    tau = _observe_tail(o, S, lane, t, amplitude, g)
+    if tau >= 0.0:
+        _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2)
 
 
 @kernel
@@ -381,6 +468,67 @@ def _tail_rate(o, amplitude, g):  # pragma: no cover - compiled
 
 
 @kernel
+def _window_mean(o, field, tau_last):  # pragma: no cover - compiled
+    """Mean of a theory sum over the fit's window with the least-squares-slope weights τ (T − τ)."""
+    return (tau_last * o[field + 1] - o[field + 2]) / (tau_last * o[O_ST] - o[O_STT])
+
+
+@kernel
+def _precession_step(a, b, d2, d3, s, h):  # pragma: no cover - compiled
+    """exp(Ā h) of the precession matrix Ā = [[−d₃ S² a, −S b], [S a, −d₂ S² b]] (Cayley–Hamilton)."""
+    m00, m01, m10, m11 = -d3 * s * s * a, -s * b, s * a, -d2 * s * s * b
+    mu = 0.5 * (m00 + m11)
+    disc = 0.25 * (m00 - m11) ** 2 + m01 * m10
+    if disc > 0.0:
+        w = np.sqrt(disc)
+        c, sh = np.cosh(w * h), np.sinh(w * h) / w
+    elif disc < 0.0:
+        w = np.sqrt(-disc)
+        c, sh = np.cos(w * h), np.sin(w * h) / w
+    else:
+        c, sh = 1.0, h
+    e = np.exp(mu * h)
+    return e * (c + sh * (m00 - mu)), e * sh * m01, e * sh * m10, e * (c + sh * (m11 - mu))
+
+
+@kernel
+def tail_rate_theory(o, p, fit):  # pragma: no cover - compiled
+    """(Λ_ext, TailTheory as int) of a run whose tail fit ended with reason ``fit`` (docs/physics.md,
+    "Tail rate of a lightly damped shape").
+
+    Λ_ext is the least-squares slope of ln A that the fit would measure on the averaged linear
+    precession (window means ā, b̄) started from the window's first sample (n₂, n₃) and sampled like
+    the fit: its count, evenly over its span (the batch and analyse sample every dt_out). NaN unless ok.
+    """
+    if fit != _F_OK:
+        return np.nan, _T_NO_FIT
+    count = o[O_N]
+    tau_last = o[O_TH_TAU]
+    a = _window_mean(o, O_TH_SA, tau_last)
+    b = _window_mean(o, O_TH_SB, tau_last)
+    d2, d3 = p[P_D + 1], p[P_D + 2]
+    h = tau_last / (count - 1.0)
+    m00, m01, m10, m11 = _precession_step(a, b, d2, d3, angular_momentum_norm(p, 1, 0), h)
+    y, z = o[O_TH_N2], o[O_TH_N3]
+    n = int(count)
+    sx = 0.0
+    sxt = 0.0
+    for k in range(n):
+        log_amplitude = 0.5 * np.log(a * y * y + b * z * z)
+        sx += log_amplitude
+        sxt += log_amplitude * (k * h)
+        y, z = m00 * y + m01 * z, m10 * y + m11 * z
+    st = h * n * (n - 1) / 2.0
+    stt = h * h * (n - 1) * n * (2 * n - 1) / 6.0
+    rate = -(n * sxt - st * sx) / (n * stt - st * st)
+    if o[O_TH_RMIN] < 1.0 < o[O_TH_RMAX]:
+        return np.nan, _T_EXCEPTIONAL_POINT
+    if abs(_window_mean(o, O_TH_SQ, tau_last)) > PARAMETRIC_LIMIT * abs(rate):
+        return np.nan, _T_PARAMETRIC
+    return rate, _T_OK
+
+
+@kernel
 def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - compiled
     """The summary row of a run that ended at (t, y) with solver ``status``."""
     n0, n1, n2, i0, i1, i2 = alignment(y, 0, p, 0, 1, angular_momentum_norm(p, 1, 0))
@@ -394,6 +542,7 @@ def finish(o, t, y, p, g, status, nsteps, nfev, out):  # pragma: no cover - comp
     out[S_PRECESSION_ANGLE] = np.arccos(min(abs(n0), 1.0))
     out[S_PRECESSION_AMPLITUDE] = amplitude
     out[S_TAIL_RATE], out[S_TAIL_FIT] = _tail_rate(o, amplitude, g)
+    out[S_TAIL_RATE_THEORY], out[S_TAIL_THEORY] = tail_rate_theory(o, p, out[S_TAIL_FIT])
     d = derived(np.ascontiguousarray(y).reshape(1, y.size), p)[0]
     out[S_MOMENTS_0], out[S_MOMENTS_0 + 1], out[S_MOMENTS_0 + 2] = current_moments(y, p)
     out[S_INERTIA_0], out[S_INERTIA_0 + 1], out[S_INERTIA_0 + 2] = i0, i1, i2

@@ -61,6 +61,8 @@ from .layout import (
     S_RELAXATION_TIME,
     S_TAIL_FIT,
     S_TAIL_RATE,
+    S_TAIL_RATE_THEORY,
+    S_TAIL_THEORY,
     S_TEMPERATURE,
     S_VERDICT,
     THERMAL_ENERGY,
@@ -72,6 +74,7 @@ from .summary import (
     G_FLIP,
     G_LEVEL,
     G_RELAXED_ANGLE,
+    T_THERMAL,
     V_NO_SPIN,
     V_THERMAL,
     DetectorSettings,
@@ -138,6 +141,8 @@ def finish_thermal(o, t, y, temperature, p, local, spread, status, nsteps, nfev,
     finish(o, t, y, p, local, status, nsteps, nfev, out)
     out[S_TEMPERATURE] = temperature
     out[S_FALLBACKS] = fallbacks
+    out[S_TAIL_RATE_THEORY] = np.nan   # the tail-rate theory is deterministic (docs/physics.md)
+    out[S_TAIL_THEORY] = T_THERMAL
     if status != dop853.OK:
         return
     if p[P_S] == 0.0 and p[P_S + 1] == 0.0 and p[P_S + 2] == 0.0:

@@ -59,14 +59,14 @@ from ..core.dop853 import SolverStatus
 from ..core.integrator import failure_reason
 from ..core.layout import N_SUMMARY, S_STATUS, SUMMARY
 from ..core.parameters import ParameterError
-from ..core.summary import DetectorSettings, TailFit, Verdict
+from ..core.summary import DetectorSettings, TailFit, TailTheory, Verdict
 from ..progress import Progress
 from .limits import REASON_WIDTH
 from .spec import SweepSpec
 
 #: the Dataset's summary variables: the summary row's stored fields (scalars, and vectors along ``axis``)
 VARIABLES = tuple(f for f in SUMMARY.fields if f.stored)
-FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "status": SolverStatus}
+FLAGS = {"verdict": Verdict, "tail_fit": TailFit, "tail_theory": TailTheory, "status": SolverStatus}
 #: name of a key zarr's LocalStore was still writing (``Path.with_suffix(f".{uuid4().hex}.partial")``)
 PARTIAL_WRITE = re.compile(r".*\.[0-9a-f]{32}\.partial")
 #: the checksum every array of a store carries (a zarr v2 filter: verified whenever a chunk is read)
