@@ -397,15 +397,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _add_sweep_plot(sub: Any) -> None:
-    splot = sub.add_parser("sweep-plot", help="maps of a sweep and its tail rate against the linear theory",
-                           description="Relaxation time and tail-rate maps over two grid axes with the "
-                           "verdicts marked, and fitted tail rates against docs/physics.md's theory.")
+    splot = sub.add_parser("sweep-plot", help="maps of a sweep and its tail rate against the theory",
+                           description="Maps of a variable (--var) and the tail rate over two grid axes with the "
+                           "verdicts marked (lines between verdict regions on grids over 20 per axis), and "
+                           "fitted tail rates against docs/physics.md's theory, coloured by gamma.")
     splot.add_argument("store", metavar="RESULTS.zarr")
     splot.add_argument("--x", required=True, help="grid axis on the x axis (e.g. d)")
     splot.add_argument("--y", required=True, help="grid axis on the y axis (e.g. gamma)")
     splot.add_argument("--out", required=True, metavar="PNG",
                        help="image to write (.png, .pdf, .svg, …: matplotlib's formats)")
     splot.add_argument("--overwrite", action="store_true", help="replace an existing image (default: refuse it)")
+    splot.add_argument("--log", default="auto",
+                       help="log axes: auto (the geometrically spaced axes, e.g. logspace), x, y, both or none")
+    splot.add_argument("--var", default="relaxation_time",
+                       help="scalar variable of the store on the first map (default relaxation_time)")
+    splot.add_argument("--dpi", type=int, default=110, help="resolution of a raster image (default 110)")
     splot.set_defaults(func=cmd_sweep_plot)
 
 
@@ -415,7 +421,9 @@ def cmd_sweep_plot(args: argparse.Namespace) -> int:
 
     if not Path(args.store).is_dir():
         raise ParameterError("store", args.store, "an existing sweep store (RESULTS.zarr)")
-    print(f"wrote {plot_sweep(Path(args.store), args.x, args.y, Path(args.out), overwrite=args.overwrite)}")
+    written = plot_sweep(Path(args.store), args.x, args.y, Path(args.out), overwrite=args.overwrite, log=args.log,
+                         var=args.var, dpi=args.dpi)
+    print(f"wrote {written}")
     return 0
 
 
