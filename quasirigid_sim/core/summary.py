@@ -22,6 +22,12 @@ again restarts the fit; dropping below ``fit_min``, the round-off floor,
 freezes it). The fit counts only with at least ``fit_min_samples`` samples
 spanning at least ``fit_min_efolds`` e-foldings; otherwise λ is NaN and
 ``tail_fit`` says why.
+
+**Tail rate of a lightly damped shape.** The samples the fit takes also feed
+window sums (the inverse-inertia differences a, b, the pumping κ̇ cos 2φ, the
+damping ratio's range), from which :func:`tail_rate_theory` gives
+``tail_rate_theory`` and ``tail_theory`` at the end (docs/physics.md, "Tail
+rate of a lightly damped shape").
 """
 
 from __future__ import annotations
@@ -324,40 +330,6 @@ def _observe_relaxation(o, S, lane, t, below, hold):  # pragma: no cover - compi
 
 
 @inline_kernel
-def _observe_tail(o, S, lane, t, amplitude, g):  # pragma: no cover - compiled
-    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max].
-
-    Returns t − t0 of the sample if the fit took it, else −1.
-    """
-    fit = o[O_FIT * S + lane]
-    tau = -1.0
-    if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
-        o[O_FIT * S + lane] = FIT_IDLE
-        o[O_N * S + lane] = 0.0
-    elif amplitude >= g[G_FIT_MIN]:
-        if fit != FIT_FROZEN:
-            xl = np.log(amplitude)
-            if o[O_N * S + lane] == 0.0:
-                o[O_T0 * S + lane] = t
-                o[O_ST * S + lane] = 0.0
-                o[O_SX * S + lane] = 0.0
-                o[O_STT * S + lane] = 0.0
-                o[O_STX * S + lane] = 0.0
-                o[O_X_FIRST * S + lane] = xl
-            tau = t - o[O_T0 * S + lane]
-            o[O_N * S + lane] += 1.0
-            o[O_ST * S + lane] += tau
-            o[O_SX * S + lane] += xl
-            o[O_STT * S + lane] += tau * tau
-            o[O_STX * S + lane] += tau * xl
-            o[O_X_LAST * S + lane] = xl
-            o[O_FIT * S + lane] = FIT_RUNNING
-    elif fit == FIT_RUNNING:
-        o[O_FIT * S + lane] = FIT_FROZEN           # at the round-off floor: keep what was fitted
-    return tau
-
-
-@inline_kernel
 def _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pragma: no cover - compiled
     """The tail-rate theory's window sums at a sample the fit took (τ = t − t0; docs/physics.md,
     "Tail rate of a lightly damped shape"): a, b, the pumping q = κ̇ cos 2φ and the damping ratio r.
@@ -405,6 +377,40 @@ def _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pr
 
 
 @inline_kernel
+def _observe_tail(o, S, lane, t, amplitude, g, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pragma: no cover
+    """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max].
+
+    A sample the fit takes also goes to the tail-rate theory's sums (_observe_theory: the sample's state
+    y[·, j], its e₂·Ŝ, e₃·Ŝ = n1, n2 and inertia i0, i1, i2), in the same branch.
+    """
+    fit = o[O_FIT * S + lane]
+    if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
+        o[O_FIT * S + lane] = FIT_IDLE
+        o[O_N * S + lane] = 0.0
+    elif amplitude >= g[G_FIT_MIN]:
+        if fit != FIT_FROZEN:
+            xl = np.log(amplitude)
+            if o[O_N * S + lane] == 0.0:
+                o[O_T0 * S + lane] = t
+                o[O_ST * S + lane] = 0.0
+                o[O_SX * S + lane] = 0.0
+                o[O_STT * S + lane] = 0.0
+                o[O_STX * S + lane] = 0.0
+                o[O_X_FIRST * S + lane] = xl
+            tau = t - o[O_T0 * S + lane]
+            o[O_N * S + lane] += 1.0
+            o[O_ST * S + lane] += tau
+            o[O_SX * S + lane] += xl
+            o[O_STT * S + lane] += tau * tau
+            o[O_STX * S + lane] += tau * xl
+            o[O_X_LAST * S + lane] = xl
+            o[O_FIT * S + lane] = FIT_RUNNING
+            _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2)
+    elif fit == FIT_RUNNING:
+        o[O_FIT * S + lane] = FIT_FROZEN           # at the round-off floor: keep what was fitted
+
+
+@inline_kernel
 def observe(o, S, lane, t, y, j, p, s_norm, g, cos_relaxed):  # pragma: no cover - compiled
     """Feed the sample (t, slot j of y) to the observer state of ``lane`` in ``o`` (settings ``g``).
 
@@ -416,9 +422,7 @@ def observe(o, S, lane, t, y, j, p, s_norm, g, cos_relaxed):  # pragma: no cover
     _observe_relaxation(o, S, lane, t, below_relaxed_angle(min(abs(n0), 1.0), cos_relaxed, g[G_RELAXED_ANGLE]),
                         g[G_HOLD])
     amplitude, _, _ = polhode(n0, n1, n2, i0, i1, i2)
-    tau = _observe_tail(o, S, lane, t, amplitude, g)
-    if tau >= 0.0:
-        _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2)
+    _observe_tail(o, S, lane, t, amplitude, g, y, j, p, s_norm, n1, n2, i0, i1, i2)
 
 
 @kernel
