@@ -185,7 +185,9 @@ def _theory_panel(fig: Any, ax: Any, ds: Any, spec: SweepSpec) -> None:
     from matplotlib.colors import LogNorm, Normalize
 
     fitted = ds["tail_rate"].values.ravel()
-    ok = ds["tail_fit"].values.ravel() == int(TailFit.OK)
+    # computed points only: an uncomputed one reads tail_fit 0 (a NaN stored as an int)
+    ok = (ds["tail_fit"].values.ravel() == int(TailFit.OK)) & (ds["completed"].values.ravel() == 1)
+    ok &= np.isfinite(fitted)
     linear = theory_rates(ds, spec)
     if "tail_rate_theory" in ds and "tail_theory" in ds:
         extended = ds["tail_rate_theory"].values.ravel()
