@@ -27,12 +27,15 @@ from quasirigid_sim.core.batch import Bodies, run_batch
 from quasirigid_sim.core.integrator import Integrator
 
 def batch(path, t_end, dt_out, workers, **kw):
+    from quasirigid_sim.core.layout import N_PARAMS, SUMMARY
     data = np.load(path)
-    bodies = Bodies(data["y0"], data["packed"], data["rtol"], data["atol"])
+    # today's packed vector appends the thermal parameters to this commit's: its own columns
+    bodies = Bodies(data["y0"], data["packed"][:, :N_PARAMS], data["rtol"], data["atol"])
     wall, cpu = time.perf_counter(), time.process_time()
     rows = run_batch(bodies, t_end, dt_out, workers=workers, **kw)
     return {"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu,
-            "digest": hashlib.sha256(np.ascontiguousarray(rows).tobytes()).hexdigest()}
+            "digest": hashlib.sha256(np.ascontiguousarray(rows).tobytes()).hexdigest(),
+            "fields": [f.name for f in SUMMARY.fields]}
 
 def ticks(n, tick):
     integ = Integrator(SimParameters())

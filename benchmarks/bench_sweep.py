@@ -51,6 +51,7 @@ from plain_reference import solve_reference  # noqa: E402
 from quasirigid_sim import SimParameters, simulate  # noqa: E402
 from quasirigid_sim.core.batch import Bodies, default_workers, run_batch, run_lanes  # noqa: E402
 from quasirigid_sim.core.lanes import lane_count  # noqa: E402
+from quasirigid_sim.core.layout import N_SUMMARY, SUMMARY  # noqa: E402
 from quasirigid_sim.sweep import parse_spec, run_sweep  # noqa: E402
 
 
@@ -93,12 +94,13 @@ def bench_lanes(n: int, reps: int, t_end: float = 300.0, dt_out: float = 0.05) -
             wall, cpu = time.perf_counter(), time.process_time()
             rows = run_lanes(bodies, t_end, dt, **kw)
             times.setdefault(key, []).append((time.perf_counter() - wall, time.process_time() - cpu))
-            if dt == dt_out and kw.get("observe", True):
-                same &= _digest(rows) == reference
+            if dt == dt_out and kw.get("observe", True):   # the old commit's columns of today's row
+                same &= _digest(rows[:, columns]) == reference
 
         for _ in range(reps):
             got = old.call("batch", path=path, t_end=t_end, dt_out=dt_out, workers=1)
             reference = got["digest"]
+            columns = np.concatenate([np.arange(N_SUMMARY)[SUMMARY.slice(name)] for name in got["fields"]])
             times.setdefault("old1", []).append((got["wall"], got["cpu"]))
             new("new1", workers=1)
             new("new2", workers=2)

@@ -9,7 +9,7 @@ cd "$here"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export RERUN_ANALYTICS=0
 cat >&2 <<MSG
-sim_node: /quasirigid_sim/{orientation,pose,principal_moments,inertia,energy,angular_velocity,imu,markers,events} and /clock
+sim_node: /quasirigid_sim/{orientation,pose,principal_moments,inertia,energy,temperature,angular_velocity,imu,markers,events} and /clock
   (ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}, localhost discovery). Watch it from another terminal:
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python examples/listener.py
   The log below reports the flips of e2 and the relaxation to the major axis (case (e): relaxed at t ≈ 50).
