@@ -25,4 +25,7 @@ quiet_pip() {
 }
 quiet_pip install --quiet "${reqs[@]}"
 quiet_pip install --quiet --no-deps -e "$here"
+# numba compiles each kernel on first use (cached on disk): once here, not in the first run or node
+# (a minute on a fresh install; a few seconds when the cache is warm)
+"$venv/bin/python" -m quasirigid_sim.core.warmup
 echo "venv ready: $venv"

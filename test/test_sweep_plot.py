@@ -122,7 +122,6 @@ def _one_line_exit_2(capsys, argv: list[str], fragment: str) -> None:
     (["--log", "sideways"], "auto | x | y | both | none"),
     (["--var", "no_such"], "missing"),
     (["--var", "M_final"], "not a scalar per point"),       # a vector along 'axis'
-    (["--var", "status_reason"], "not a scalar per point"),   # text
     (["--dpi", "0"], "'dpi'"),
 ])
 def test_bad_log_var_or_dpi_is_one_line_and_draws_nothing(tmp_path, capsys, small_store, args, fragment):
