@@ -159,6 +159,7 @@ def test_at_the_smallest_real_time_factor_every_tick_advances_the_stamps_by_1_ns
     (result,) = set_parameters(probe, {"real_time_factor": 2 * edge})
     assert result.successful, result.reason
     before = len(c.messages[NS + "pose"])
-    assert c.spin_until(lambda: len(c.messages[NS + "pose"]) > before + 30, 10.0)
-    later = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in c.messages[NS + "pose"][before + 5:]]
+    assert c.spin_until(lambda: len(c.messages[NS + "pose"]) > before + 50, 15.0)
+    # the reader's queue (keep-last 10) may still hand over ticks from before the set: the last 25
+    later = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in c.messages[NS + "pose"][-25:]]
     assert np.median(np.diff(later)) == 2 and node.alive()
