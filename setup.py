@@ -31,7 +31,7 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "quasirigid-sim = quasirigid_sim.cli:main",
+            "quasirigid-sim = quasirigid_sim.cli:run",
             "sim_node = quasirigid_sim.nodes.sim_node:main",
             "recorder_node = quasirigid_sim.nodes.recorder_node:main",
         ],

@@ -458,5 +458,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+def run() -> None:
+    """The ``quasirigid-sim`` executable: :func:`main`, then exit with its status.
+
+    Once main has returned, the outcome is decided (and printed): a Ctrl-C during the interpreter's
+    exit (joining the executors' threads, Dask's clean-up) would only print a KeyboardInterrupt
+    traceback from an atexit hook, so SIGINT is ignored from then on.
+    """
+    import signal
+
+    status = main()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

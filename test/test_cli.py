@@ -156,3 +156,23 @@ def test_closed_stdout_is_not_a_traceback(tmp_path):
     cmd = f"{sys.executable} -m quasirigid_sim.cli run --preset case_e --t-end 5 --no-progress | head -c 1"
     out = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("workers", [[], ["--workers", "2"]])
+def test_ctrl_c_after_the_result_is_printed_changes_nothing_and_prints_no_traceback(tmp_path, workers):
+    # a SIGINT while the interpreter exits (executors' atexit hooks) used to print a KeyboardInterrupt
+    # traceback after "wrote ...", exit 0
+    import os
+    import signal
+
+    spec = tmp_path / "s.yaml"
+    spec.write_text("base: {preset: case_e, t_end: 5.0}\naxes: {d: [0.1, 0.2]}\n")
+    exe = Path(sys.executable).parent / "quasirigid-sim"
+    proc = subprocess.Popen([str(exe), "sweep", str(spec), "--out", str(tmp_path / "s.zarr"), "--no-progress",
+                             *workers], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    line = proc.stdout.readline()
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert line.startswith("wrote ") and proc.returncode == 0, (line, err)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
