@@ -79,11 +79,16 @@ def test_progress_counts_finished_bodies_from_the_calling_thread():
     seen = []
     caller = threading.get_ident()
     n = 40
-    run_batch(Bodies.from_parameters(issue_points(n)), 5.0, 0.05, workers=2, lanes=4,
-              progress=lambda done: seen.append((done, threading.get_ident())))
+    bodies = Bodies.from_parameters(issue_points(n))
+    run_batch(bodies, 5.0, 0.05, workers=2, lanes=4, progress=lambda done: seen.append((done, threading.get_ident())))
     counts = [done for done, _ in seen]
-    assert counts == sorted(set(counts)) and counts[-1] == n and len(counts) > 1
+    # with 2 threads the calling one reports after its own blocks: how many it takes is the scheduler's
+    # (it may take one while the other thread takes the rest), so only order, the end and the thread
+    assert counts == sorted(set(counts)) and counts[-1] == n
     assert {thread for _, thread in seen} == {caller}
+    alone = []
+    run_batch(bodies, 5.0, 0.05, workers=1, lanes=4, progress=alone.append)   # every block reported
+    assert alone == sorted(set(alone)) and alone[-1] == n and len(alone) > 1
 
 
 def test_an_empty_batch_has_no_rows():

@@ -158,8 +158,9 @@ def test_at_the_smallest_real_time_factor_every_tick_advances_the_stamps_by_1_ns
         assert not result.successful and "'real_time_factor'" in result.reason and "[1e-7, 1e6]" in result.reason
     (result,) = set_parameters(probe, {"real_time_factor": 2 * edge})
     assert result.successful, result.reason
-    before = len(c.messages[NS + "pose"])
-    assert c.spin_until(lambda: len(c.messages[NS + "pose"]) > before + 50, 15.0)
-    # the reader's queue (keep-last 10) may still hand over ticks from before the set: the last 25
-    later = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in c.messages[NS + "pose"][-25:]]
-    assert np.median(np.diff(later)) == 2 and node.alive()
+    def doubled() -> bool:
+        # ticks from before the set may still arrive after it (the probe's backlog): the latest 25 decide
+        later = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in c.messages[NS + "pose"][-25:]]
+        return len(later) == 25 and np.median(np.diff(later)) == 2
+
+    assert c.spin_until(doubled, 15.0) and node.alive()
