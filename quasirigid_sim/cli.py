@@ -196,11 +196,26 @@ def _add_run(sub: Any) -> None:
     run.set_defaults(func=cmd_run)
 
 
+def check_thermal_flags(args: argparse.Namespace, params: SimParameters) -> None:
+    """Refuse a thermal flag the run would ignore (ParameterError naming it): --seed and --sde-dt without
+    thermal noise, --heat-capacity without --thermal adiabatic."""
+    if not params.thermal_noise:
+        why = ("only for a run with thermal noise (--temperature > 0 or --thermal adiabatic, on a body that "
+               "dissipates: d or gamma > 0, not the rigid model); this run draws no random numbers")
+        for name in ("seed", "sde_dt"):
+            if getattr(args, name) is not None:
+                raise ParameterError(name, getattr(args, name), why)
+    if args.heat_capacity is not None and not params.adiabatic:
+        raise ParameterError("heat_capacity", args.heat_capacity, "only with --thermal adiabatic (an isothermal "
+                             "body is held at T by its bath: its heat capacity plays no part)")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """``quasirigid-sim run``."""
     from .core.run import check_stored_run, simulate
 
     params, run = build_parameters(args)
+    check_thermal_flags(args, params)
     t_end = args.t_end if args.t_end is not None else _run_value(run, "t_end", DEFAULT_T_END)
     dt_out = args.dt_out if args.dt_out is not None else _run_value(run, "dt_out", DEFAULT_DT_OUT)
     check_stored_run(t_end, dt_out)  # validate before starting
@@ -383,6 +398,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         figures = run_sweep(spec, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler,
                             progress=False if args.no_progress else None)
+        _outcome_decided()   # the store is complete: a Ctrl-C from here on would only turn exit 0 into 130
     except SweepStopped as stop:
         below_bar = "\n" if not args.no_progress and sys.stderr.isatty() else ""   # the bar has no newline yet
         interrupted = isinstance(stop, SweepInterrupted)
@@ -392,38 +408,65 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"removed {figures['partial_writes_removed']} half-written keys the crashed run left in {out}")
     if figures["coordinates_repaired"]:
         print(f"rewrote {figures['coordinates_repaired']} damaged coordinates of {out}")
-    print(f"wrote {out}: {figures['points']} points, {figures['chunks_run']} chunks run "
+    runs = (f"{figures['points']} points" if figures["replicas"] is None else
+            f"{figures['points'] // figures['replicas']} points × {figures['replicas']} replicas")
+    print(f"wrote {out}: {runs}, {figures['chunks_run']} chunks run "
           f"in {figures['seconds']:.1f} s")
     return 0
 
 
 def _add_sweep_plot(sub: Any) -> None:
-    splot = sub.add_parser("sweep-plot", help="maps of a sweep and its tail rate against the theory",
+    splot = sub.add_parser("sweep-plot", help="maps of a sweep, or distributions over its replicas",
                            description="Maps of a variable (--var) and the tail rate over two grid axes with the "
-                           "verdicts marked (lines between verdict regions on grids over 20 per axis), and "
-                           "fitted tail rates against docs/physics.md's theory, coloured by gamma.")
+                           "verdicts marked (lines between verdict regions on grids over 20 per axis; with replicas, "
+                           "each cell the median over a point's replicas, the verdict the most frequent), and "
+                           "fitted tail rates against docs/physics.md's theory, coloured by gamma. Or, with "
+                           "--distribution VAR, the histogram and empirical distribution of VAR over the replicas "
+                           "of the points chosen by --at.")
     splot.add_argument("store", metavar="RESULTS.zarr")
-    splot.add_argument("--x", required=True, help="grid axis on the x axis (e.g. d)")
-    splot.add_argument("--y", required=True, help="grid axis on the y axis (e.g. gamma)")
+    splot.add_argument("--x", help="grid axis on the x axis of the maps (e.g. d)")
+    splot.add_argument("--y", help="grid axis on the y axis of the maps (e.g. gamma)")
     splot.add_argument("--out", required=True, metavar="PNG",
                        help="image to write (.png, .pdf, .svg, …: matplotlib's formats)")
     splot.add_argument("--overwrite", action="store_true", help="replace an existing image (default: refuse it)")
-    splot.add_argument("--log", default="auto",
-                       help="log axes: auto (the geometrically spaced axes, e.g. logspace), x, y, both or none")
-    splot.add_argument("--var", default="relaxation_time",
+    splot.add_argument("--log", default=None,
+                       help="log axes of the maps: auto (default: the geometrically spaced axes, e.g. logspace), "
+                       "x, y, both or none")
+    splot.add_argument("--var", default=None,
                        help="scalar variable of the store on the first map (default relaxation_time)")
+    splot.add_argument("--distribution", metavar="VAR",
+                       help="instead of maps: the distribution of VAR (e.g. relaxation_time, first_flip_time) over "
+                       "the replicas of each --at point (a store whose spec has replicas: N)")
+    splot.add_argument("--at", action="append", default=[], metavar="NAME=VALUE[,…]",
+                       help="with --distribution, one point per --at: a value of each point dimension with more "
+                       "than one (the nearest grid value; sample=INDEX for a random design); default: every "
+                       "point of a store with a few")
     splot.add_argument("--dpi", type=int, default=110, help="resolution of a raster image (default 110)")
     splot.set_defaults(func=cmd_sweep_plot)
 
 
 def cmd_sweep_plot(args: argparse.Namespace) -> int:
     """``quasirigid-sim sweep-plot``."""
-    from .sweep.plot import plot_sweep
-
     if not Path(args.store).is_dir():
         raise ParameterError("store", args.store, "an existing sweep store (RESULTS.zarr)")
-    written = plot_sweep(Path(args.store), args.x, args.y, Path(args.out), overwrite=args.overwrite, log=args.log,
-                         var=args.var, dpi=args.dpi)
+    if args.distribution is not None:
+        from .sweep.plot import plot_distributions
+
+        for flag in ("x", "y", "log", "var"):
+            if getattr(args, flag) is not None:
+                raise ParameterError(flag, getattr(args, flag), "not with --distribution (it draws no map)")
+        written = plot_distributions(Path(args.store), args.distribution, args.at, Path(args.out),
+                                     overwrite=args.overwrite, dpi=args.dpi)
+    else:
+        from .sweep.plot import plot_sweep
+
+        for flag in ("x", "y"):
+            if getattr(args, flag) is None:
+                raise ParameterError(flag, None, "a grid axis of the sweep for the maps (or --distribution VAR)")
+        if args.at:
+            raise ParameterError("at", args.at[0], "only with --distribution")
+        written = plot_sweep(Path(args.store), args.x, args.y, Path(args.out), overwrite=args.overwrite,
+                             log=args.log or "auto", var=args.var or "relaxation_time", dpi=args.dpi)
     print(f"wrote {written}")
     return 0
 
@@ -458,17 +501,32 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+#: set by :func:`run`: this process is the ``quasirigid-sim`` executable (not main() called in-process)
+_EXECUTABLE = False
+
+
+def _outcome_decided() -> None:
+    """The command's outcome is decided: in the executable, SIGINT is ignored from here on (a Ctrl-C would
+    only print a KeyboardInterrupt traceback, or exit 130 after the result was printed)."""
+    if _EXECUTABLE:
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run() -> None:
     """The ``quasirigid-sim`` executable: :func:`main`, then exit with its status.
 
     Once main has returned, the outcome is decided (and printed): a Ctrl-C during the interpreter's
     exit (joining the executors' threads, Dask's clean-up) would only print a KeyboardInterrupt
-    traceback from an atexit hook, so SIGINT is ignored from then on.
+    traceback from an atexit hook, so SIGINT is ignored from then on; ``sweep`` ignores it from the
+    moment its store is complete, before it prints the result.
     """
-    import signal
+    global _EXECUTABLE
 
+    _EXECUTABLE = True
     status = main()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _outcome_decided()
     sys.exit(status)
 
 

@@ -13,6 +13,7 @@ import pytest
 from thermal_theory import inertia
 
 from quasirigid_sim import BlowUpError, Integrator, ParameterError, SimParameters, simulate
+from quasirigid_sim.cli import main as cli_main
 from quasirigid_sim.core import sde, thermal
 from quasirigid_sim.core.analysis import centrifugal_equilibrium
 from quasirigid_sim.core.batch import Bodies, run_batch
@@ -329,3 +330,19 @@ def test_a_tiny_sde_dt_is_stopped_by_the_step_limit_never_one_huge_step(sde_dt):
     result = simulate(SimParameters(temperature=0.1, sde_dt=sde_dt), 1.0, 0.5)
     assert result.blow_up is not None and result.blow_up.status == SolverStatus.MAX_STEPS, result.blow_up
     assert result.stats.nsteps == 0 and result.trajectory.t.tolist() == [0.0]
+
+
+@pytest.mark.parametrize("args, name, why", [
+    (("--seed", 3), "seed", "only for a run with thermal noise"),
+    (("--sde-dt", 0.01), "sde_dt", "only for a run with thermal noise"),
+    (("--temperature", 0.01, "--model", "euler", "--seed", 3), "seed", "not the rigid model"),
+    (("--temperature", 0.01, "--heat-capacity", 5), "heat_capacity", "only with --thermal adiabatic"),
+])
+def test_a_thermal_flag_the_run_would_ignore_is_refused(tmp_path, capsys, args, name, why):
+    # these used to be accepted and silently ignored (a deterministic run draws no random numbers)
+    kept = tmp_path / "kept.csv"
+    kept.write_text("kept")
+    assert cli_main(["run", *map(str, args), "--csv", str(kept), "--overwrite", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"'{name}'" in err and why in err and len(err.strip().splitlines()) == 1, err
+    assert kept.read_text() == "kept"

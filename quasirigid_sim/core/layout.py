@@ -49,6 +49,9 @@ N_PARAMS = 24
 # --- extended state of the stochastic kernels ----------------------------------
 THERMAL_ENERGY = N_STATE
 N_THERMAL_STATE = N_STATE + 1
+#: streams (bodies) and replicas the random-number counter has room for (:mod:`.rng`: 32 bits of word 2
+#: for the stream, the high 16 of word 3 for the replica)
+STREAM_LIMIT, REPLICA_LIMIT = 2**32, 2**16
 
 # --- derived quantities of a sample (columns of equations.derived) -----------
 D_QUAT_0 = 0           # unit quaternion (4)

@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from ._compiled import inline_kernel, kernel
+from .layout import REPLICA_LIMIT, STREAM_LIMIT
 
 _M0 = np.uint64(0xD2511F53)
 _M1 = np.uint64(0xCD9E8D57)
@@ -40,8 +41,6 @@ _INV_2_32 = 1.0 / 4294967296.0
 SLOTS_PER_STEP = 12
 #: word 3's flag of a rejected slot's extra uniforms
 FALLBACK = 0x8000
-#: streams (bodies) and replicas the counter has room for
-STREAM_LIMIT, REPLICA_LIMIT = 2**32, 2**16
 
 
 @inline_kernel

@@ -136,7 +136,8 @@ def block_indices(shape: tuple[int, ...], block: tuple[slice, ...]) -> np.ndarra
 def block_bodies(spec: SweepSpec, indices: np.ndarray) -> Bodies:
     """The packed parameters of the points ``indices`` (what a task carries).
 
-    A point's random stream at T > 0 is its global index: its path does not depend on the chunking.
+    A run's random stream at T > 0 is (its point's global index, its replica): its path does not depend
+    on the chunking (:meth:`SweepSpec.streams`).
     """
     return spec.bodies(indices)
 
@@ -193,9 +194,11 @@ def coordinates(spec: SweepSpec) -> dict[str, tuple[str, int, Callable[[int, int
         for name, values in spec.axes.items():
             coords[name] = (name, values.size, lambda lo, hi, v=values: v[lo:hi])
     else:
-        coords["sample"] = ("sample", spec.size, lambda lo, hi: np.arange(lo, hi))
+        coords["sample"] = ("sample", spec.points, lambda lo, hi: np.arange(lo, hi))
         for k, name in enumerate(spec.design_names):
-            coords[name] = ("sample", spec.size, lambda lo, hi, k=k: spec.design[lo:hi, k].copy())
+            coords[name] = ("sample", spec.points, lambda lo, hi, k=k: spec.design[lo:hi, k].copy())
+    if spec.replicas is not None:
+        coords["replica"] = ("replica", spec.replicas, lambda lo, hi: np.arange(lo, hi, dtype=np.int64))
     coords["axis"] = ("axis", 3, lambda lo, hi: np.array([1, 2, 3], dtype="int8")[lo:hi])
     return coords
 
@@ -665,7 +668,8 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
               scheduler: str | None = None, client: Any = None, progress: bool | None = None,
               on_block: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run every (pending) chunk of ``spec`` into the Zarr store ``out``; returns run figures
-    (points, chunks_run, seconds, workers, partial_writes_removed and coordinates_repaired by ``resume``).
+    (points: the runs, replicas: the spec's or None, chunks_run, seconds, workers, and
+    partial_writes_removed and coordinates_repaired by ``resume``).
 
     No ``workers``/``scheduler``/``client``: threads on every local core.
     ``workers``: a LocalCluster of that many processes. ``scheduler``: an
@@ -703,6 +707,6 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
     import zarr
 
     zarr.consolidate_metadata(str(out))
-    return {"points": spec.size, "chunks_run": len(pending), "seconds": time.monotonic() - start,
+    return {"points": spec.size, "replicas": spec.replicas, "chunks_run": len(pending), "seconds": time.monotonic() - start,
             "workers": workers or (None if scheduler else default_workers()), "partial_writes_removed": removed,
             "coordinates_repaired": repaired}

@@ -8,6 +8,10 @@ A spec (YAML)::
       d: [0.0, 0.05, 0.1, 0.2, 0.4]
       gamma: {linspace: [0.0, 0.5, 6]}     # start, stop, count (logspace: exponents)
     # or instead of axes: samples: {n: 1000, seed: 7, design: lhs, ranges: {d2: [0, 0.4]}}
+    replicas: 100                          # optional, with thermal noise: independent paths per point
+
+``replicas: N`` adds a last dimension ``replica``: run (point, r) draws its random numbers from the
+stream (point index, r), so replica 0 is the path a spec without ``replicas`` runs at that point.
 
 Axis names are the parameter-file names; ``d1 d2 d3`` (and ``gamma1..3``,
 ``sigma1..3``, ``rest_moments1..3``, ``box_sides1..3``) are one component of
@@ -63,7 +67,7 @@ THRESHOLD_RANGES = {
     "fit_min_efolds": (0.0, math.inf, True, False),
 }
 THRESHOLDS = tuple(THRESHOLD_RANGES)
-TOP_KEYS = ("base", "axes", "samples", "thresholds", "chunk")
+TOP_KEYS = ("base", "axes", "samples", "thresholds", "chunk", "replicas")
 DEFAULT_CHUNK = 256
 #: most samples per run: the sample times are dt_out·i with i exact in a double
 MAX_SAMPLES = 2**53
@@ -132,60 +136,98 @@ class SweepSpec:
     #: parse_spec(source) is this spec again, anywhere
     source: dict[str, Any]
 
+    #: ``replicas: N`` (a last dimension ``replica``), or None: one path per point and no such dimension
+    replicas: int | None = None
+
     @property
     def is_grid(self) -> bool:
         """True for a grid (one dimension per axis), False for a random design (dimension ``sample``)."""
         return self.design is None
 
     @property
-    def dims(self) -> tuple[str, ...]:
-        """Dimension names of the results."""
+    def point_dims(self) -> tuple[str, ...]:
+        """Dimension names of the parameter points: the grid's axes, or ``sample``."""
         return tuple(self.axes) if self.is_grid else ("sample",)
+
+    @property
+    def point_shape(self) -> tuple[int, ...]:
+        """Shape of the parameter points."""
+        return tuple(v.size for v in self.axes.values()) if self.is_grid else (self.design.shape[0],)
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Dimension names of the results: the points', then ``replica`` if the spec has replicas."""
+        return self.point_dims + (() if self.replicas is None else ("replica",))
 
     @property
     def shape(self) -> tuple[int, ...]:
         """Shape of the results (without the ``axis`` dimension)."""
-        return tuple(v.size for v in self.axes.values()) if self.is_grid else (self.design.shape[0],)
+        return self.point_shape + (() if self.replicas is None else (self.replicas,))
+
+    @property
+    def paths(self) -> int:
+        """Paths per point (the replicas; 1 without them)."""
+        return 1 if self.replicas is None else self.replicas
+
+    @property
+    def points(self) -> int:
+        """Number of parameter points."""
+        return math.prod(self.point_shape)
 
     @property
     def size(self) -> int:
-        """Number of points."""
-        return int(np.prod(self.shape))
+        """Number of runs: points × paths. A run's flat index (C order over :attr:`shape`) is
+        ``point · paths + replica``."""
+        return self.points * self.paths
 
     def point(self, flat: int) -> dict[str, float]:
-        """Swept values of point ``flat`` (C order over the grid, or the sample index)."""
+        """Swept values of run ``flat``'s point (C order over the grid, or the sample index)."""
+        flat = int(flat) // self.paths
         if self.is_grid:
-            index = np.unravel_index(flat, self.shape)
+            index = np.unravel_index(flat, self.point_shape)
             return {name: float(values[i]) for (name, values), i in zip(self.axes.items(), index, strict=True)}
         return {name: float(v) for name, v in zip(self.design_names, self.design[flat], strict=True)}
 
     def parameters(self, flat: int) -> SimParameters:
-        """The validated parameters of point ``flat``."""
+        """The validated parameters of run ``flat`` (its point's: the replicas of a point share them)."""
         return point_parameters(self.base_values, self.base, self.point(flat))
 
     def values(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        """The swept values of the points ``indices`` (flat), one array per swept name."""
+        """The swept values of the runs ``indices`` (flat), one array per swept name."""
+        points = np.asarray(indices) // self.paths
         if self.is_grid:
-            index = np.unravel_index(indices, self.shape)
+            index = np.unravel_index(points, self.point_shape)
             return {name: values[i] for (name, values), i in zip(self.axes.items(), index, strict=True)}
-        return {name: self.design[indices, k] for k, name in enumerate(self.design_names)}
+        return {name: self.design[points, k] for k, name in enumerate(self.design_names)}
+
+    def streams(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The random streams of the runs ``indices`` (flat): (the point's global index, the replica).
+
+        A path depends on these and the seed only, not on the chunking or the worker that runs it.
+        """
+        indices = np.asarray(indices, dtype=np.int64)
+        return indices // self.paths, indices % self.paths
 
     def bodies(self, indices: np.ndarray) -> Bodies:
-        """The packed parameters of the points ``indices`` (flat): what a task carries.
+        """The packed parameters of the runs ``indices`` (flat): what a task carries.
 
         Equal, bit for bit, to ``Bodies.from_parameters([self.parameters(i) for i in indices],
-        streams=indices)`` (tested). Without thermal noise and with every swept name one that sets
-        a packed value directly (:data:`COLUMN_NAMES`), the block is packed as arrays (the spec's
-        ranges were validated once, at parsing); otherwise point by point, each one validated.
+        *self.streams(indices))`` (tested). Without thermal noise and with every swept name one that
+        sets a packed value directly (:data:`COLUMN_NAMES`), the block is packed as arrays (the spec's
+        ranges were validated once, at parsing); otherwise point by point, each one validated once for
+        all its replicas.
         """
         from ..core.batch import Bodies
 
         indices = np.asarray(indices, dtype=np.int64)
+        streams, replicas = self.streams(indices)
         base = self.base
-        if base.temperature > 0 or base.adiabatic or not set(self.dims if self.is_grid else self.design_names
+        if base.temperature > 0 or base.adiabatic or not set(self.point_dims if self.is_grid else self.design_names
                                                               ) <= set(COLUMN_NAMES):
-            return Bodies.from_parameters([self.parameters(int(i)) for i in indices], streams=indices)
-        return _column_bodies(base, self.values(indices), indices)
+            points, where = np.unique(streams, return_inverse=True)
+            params = [self.parameters(int(p) * self.paths) for p in points]
+            return Bodies.from_parameters([params[w] for w in where.ravel()], streams=streams, replicas=replicas)
+        return _column_bodies(base, self.values(indices), streams, replicas)
 
 
 #: swept names whose points are packed as arrays (:meth:`SweepSpec.bodies`): each sets packed values
@@ -195,7 +237,8 @@ COLUMN_NAMES = ("d", "gamma", "sigma", "rtol", "atol", "angular_momentum_norm", 
                 *(f"{k}{i}" for k in ("d", "gamma", "sigma", "rest_moments") for i in (1, 2, 3)))
 
 
-def _column_bodies(base: SimParameters, swept: Mapping[str, np.ndarray], indices: np.ndarray) -> Bodies:
+def _column_bodies(base: SimParameters, swept: Mapping[str, np.ndarray], streams: np.ndarray,
+                   replicas: np.ndarray) -> Bodies:
     """Bodies of a block of deterministic points, packed as arrays by the core's row functions from the
     base's fields with the swept columns applied, as :func:`point_parameters` applies them one by one."""
     from ..core.batch import Bodies
@@ -203,7 +246,7 @@ def _column_bodies(base: SimParameters, swept: Mapping[str, np.ndarray], indices
     from ..core.layout import P_HEAT_CAPACITY, P_NOISE, P_SDE_DT, P_TEMPERATURE, P_WELL
     from ..core.rng import stream_key_rows
 
-    n = indices.size
+    n = streams.size
     fields = {"d": base.d, "gamma": base.gamma, "sigma": base.sigma, "rest_moments": base.rest_moments,
               "angular_momentum": base.angular_momentum, "rtol": base.rtol, "atol": base.atol}
     fields = {k: np.broadcast_to(v, (n, 3) if np.ndim(v) else (n,)).copy() for k, v in fields.items()}
@@ -234,7 +277,7 @@ def _column_bodies(base: SimParameters, swept: Mapping[str, np.ndarray], indices
         n, d=fields["d"], gamma=fields["gamma"], sigma=fields["sigma"], rest_moments=fields["rest_moments"],
         angular_momentum=fields["angular_momentum"], rigid=base.rigid, temperature=row[P_TEMPERATURE],
         heat_capacity=row[P_HEAT_CAPACITY], noise=row[P_NOISE], sde_step=row[P_SDE_DT], well=row[P_WELL])
-    return Bodies(y0, packed, fields["rtol"], fields["atol"], stream_key_rows(base.seed, indices, 0))
+    return Bodies(y0, packed, fields["rtol"], fields["atol"], stream_key_rows(base.seed, streams, replicas))
 
 
 def point_parameters(base_values: Mapping[str, Any], base: SimParameters,
@@ -437,10 +480,36 @@ def parse_spec(raw: Any, folder: str | Path | None = None) -> SweepSpec:
         for name, values in axes.items():
             for v in (values.min(), values.max()) if extremes else values:
                 _validate_point(base_values, base, {name: float(v)}, f"axes.{name}")
+        points, temperatures, kind = size, axes.get("temperature"), "random"
     else:
         design, names = _design(raw["samples"], base_values, base, chunk)
+        points, temperatures = design.shape[0], raw["samples"]["ranges"].get("temperature")
+        kind = raw["samples"].get("design", "lhs")
+    replicas = _replicas(raw, base, temperatures, points, len(names), chunk, kind)
     source = {**dict(raw), "base": {**base_values, "t_end": t_end, "dt_out": dt_out}}
-    return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, source)
+    return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, source, replicas)
+
+
+def _replicas(raw: Mapping[str, Any], base: SimParameters, temperatures: Any, points: int, design_dims: int,
+              chunk: int, design: str) -> int | None:
+    """``replicas`` (None if absent): an integer in [1, REPLICA_LIMIT], only where a run has thermal noise
+    (``temperatures``: a temperature axis's values or range, None if not swept), the runs (points ×
+    replicas) within the driver's memory limit."""
+    from ..core.layout import REPLICA_LIMIT
+
+    if "replicas" not in raw:
+        return None
+    replicas = _integer("replicas", raw["replicas"], 1, f"an integer in [1, {REPLICA_LIMIT}] (paths per point)")
+    if replicas > REPLICA_LIMIT:
+        raise SpecError("replicas", f"an integer in [1, {REPLICA_LIMIT}] (the random streams' room)", replicas)
+    noisy = base.temperature > 0 or base.adiabatic or (temperatures is not None and float(np.max(temperatures)) > 0)
+    if not noisy:
+        raise SpecError("replicas", "only with thermal noise (base.temperature > 0, thermal: adiabatic, or a "
+                        "temperature axis or range above 0): without it every replica is the same path", replicas)
+    if points * replicas > max_points(design_dims, chunk, design):
+        raise SpecError("replicas", limit_text(design_dims, chunk, design) + f" ({points:,} points × replicas)",
+                        replicas)
+    return replicas
 
 
 def _validate_point(base_values: Mapping[str, Any], base: SimParameters, swept: Mapping[str, float],
