@@ -12,8 +12,8 @@
 
 from __future__ import annotations
 
+import argparse
 import os
-import sys
 import time
 
 import numpy as np
@@ -25,7 +25,7 @@ from quasirigid_sim.core.equations import initial_state, pack_parameters
 from quasirigid_sim.core.layout import N_THERMAL_STATE, SUMMARY
 from quasirigid_sim.core.thermal import start_state
 
-ROUNDS = int(sys.argv[1]) if len(sys.argv) > 1 else 11
+ROUNDS = 11
 T_END = 300.0
 #: the step for 1 % in the means of the presets (docs/physics.md, "dt for 1 % in the means"); the
 #: summaries every DT_OUT = that step, so the steps are not cut shorter by the samples
@@ -118,5 +118,8 @@ def throughput() -> None:
 
 
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("rounds", nargs="?", type=int, default=ROUNDS, help=f"interleaved rounds (default {ROUNDS})")
+    ROUNDS = max(1, parser.parse_args().rounds)
     step_costs()
     throughput()

@@ -13,6 +13,7 @@ check is on, as in every run; the share of drifts it redoes at each h is printed
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 
@@ -25,7 +26,7 @@ from quasirigid_sim.core.equations import derived, initial_state, pack_parameter
 from quasirigid_sim.core.layout import D_K_DIL, D_K_ROT, D_S_BODY_0, N_STATE, N_THERMAL_STATE, SUMMARY
 from quasirigid_sim.core.thermal import start_state
 
-PATHS = int(sys.argv[1]) if len(sys.argv) > 1 else 400
+PATHS = 400
 T_END, EVERY = 300.0, 2.0
 H_REF = 0.0125
 STEPS = (0.025, 0.05, 0.1)
@@ -90,6 +91,9 @@ def row(case: str, temperature: float) -> None:
 
 
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("paths", nargs="?", type=int, default=PATHS, help=f"coupled paths per case (default {PATHS})")
+    PATHS = max(1, parser.parse_args().paths)
     for case in CASES:
         for temperature in (0.01, 0.05):
             row(case, temperature)
