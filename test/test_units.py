@@ -141,3 +141,24 @@ def test_rerun_sink_logs_ticks_and_events_from_the_samples(tmp_path):
     assert rerun_cli("rrd", "verify", rrd).returncode == 0
     columns = entity_columns(rrd)
     assert {"/world/body", "/plots/energy/K_rot", "/events"} <= set(columns)
+
+
+def test_a_rerun_sink_that_fails_to_start_leaves_no_pipe_thread_or_file(tmp_path, monkeypatch):
+    # new_recording raising after the pipe and its pump thread exist used to leave both file descriptors,
+    # the thread and an empty .rrd behind (fault injected: rerun's start failing cannot be provoked here)
+    import os
+    import threading
+
+    from quasirigid_sim.telemetry import rerun_sink
+
+    def refuse(**_kw):
+        raise RuntimeError("rerun could not start")
+
+    monkeypatch.setattr(rerun_sink, "new_recording", refuse)
+    fds = set(os.listdir("/proc/self/fd"))
+    rrd = tmp_path / "never.rrd"
+    with pytest.raises(RuntimeError, match="could not start"):
+        rerun_sink.RerunSink(f"save:{rrd}", 1.0, np.array([0.0, 0.0, 1.0]))
+    assert not rrd.exists()
+    assert set(os.listdir("/proc/self/fd")) <= fds
+    assert not [t for t in threading.enumerate() if t.name == "rerun_file"]

@@ -81,6 +81,15 @@ class PipedFile:
         """rerun has opened the pipe: ours to close (the thread ends when rerun closes its end)."""
         os.close(self._write_end)
 
+    def discard(self) -> None:
+        """rerun never took the pipe (starting the recording failed): end the thread, close both ends and
+        remove the file this created (nothing was written to it)."""
+        self.failure = self.failure or RuntimeError("discarded before rerun opened the pipe")
+        os.close(self._write_end)   # the pump's read sees the end of the stream and closes its end
+        self._thread.join(CLOSE_TIMEOUT)
+        if not self.file.abandon():
+            self.file.path.unlink(missing_ok=True)
+
     def _pump(self) -> None:
         while data := os.read(self._read_end, 1 << 16):
             if self.failure is None:
@@ -114,7 +123,11 @@ class RerunSink:
         self.file: PipedFile | None = None
         if kind == "save":
             self.file = PipedFile(Path(arg), overwrite)
-            self.rec = new_recording(rrd=self.file.rerun_path)
+            try:
+                self.rec = new_recording(rrd=self.file.rerun_path)
+            except BaseException:
+                self.file.discard()
+                raise
             self.file.opened()
         else:
             self.rec = new_recording(connect=arg)
