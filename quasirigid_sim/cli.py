@@ -165,13 +165,14 @@ def _add_thermal_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--thermal", choices=THERMAL_MODES,
                    help=f"a bath at fixed T, or an isolated body that heats while it aligns (default {DEFAULTS.thermal})")
     g.add_argument("--heat-capacity", type=float, metavar="C",
-                   help="heat capacity C > 0 of an adiabatic body (thermal energy C T), required with --thermal adiabatic")
+                   help="heat capacity C > 0 of an adiabatic body (thermal energy C T): required with --thermal "
+                        "adiabatic, refused without it")
     g.add_argument("--seed", metavar="N", help=f"key of the random streams, an integer in [0, 2^64) "
-                   f"(default {DEFAULTS.seed}); the same seed gives the same path")
+                   f"(default {DEFAULTS.seed}); the same seed gives the same path; refused without thermal noise")
     g.add_argument("--sde-dt", type=float, metavar="DT",
                    help=f"largest step of the stochastic integrator (default {STEP_PER_RATE_DEFAULT:g}/|λ|max, "
                         f"|λ|max the drift's fastest rate: 0.05 for the presets); refused above "
-                        f"{STEP_PER_RATE_LIMIT:g}/|λ|max")
+                        f"{STEP_PER_RATE_LIMIT:g}/|λ|max, and without thermal noise")
 
 
 def _run_value(values: dict[str, Any], key: str, default: float) -> float:
