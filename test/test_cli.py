@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +157,31 @@ def test_closed_stdout_is_not_a_traceback(tmp_path):
     cmd = f"{sys.executable} -m quasirigid_sim.cli run --preset case_e --t-end 5 --no-progress | head -c 1"
     out = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("workers", [[], ["--workers", "2"]])
+def test_ctrl_c_once_every_chunk_is_stored_still_ends_in_success(tmp_path, workers):
+    # the store is whole once the last chunk's flags are written: a Ctrl-C while the LocalCluster shuts down
+    # (seconds) or the metadata is consolidated used to exit 130, "interrupted ... 4 of 4 chunks stored"
+    import os
+    import signal
+
+    spec = tmp_path / "s.yaml"
+    spec.write_text("base: {preset: case_e, t_end: 5.0}\naxes: {d: [0.1, 0.2, 0.3, 0.4]}\nchunk: 1\n")
+    out = tmp_path / "s.zarr"
+    exe = Path(sys.executable).parent / "quasirigid-sim"
+    proc = subprocess.Popen([str(exe), "sweep", str(spec), "--out", str(out), "--no-progress", *workers],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    flags = out / "completed"
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        if flags.is_dir() and len([f for f in os.listdir(flags) if f[0].isdigit() and "." not in f]) == 4:
+            break
+        time.sleep(0.002)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and stdout.startswith("wrote "), (proc.returncode, stdout, err)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
 
 
 @pytest.mark.parametrize("workers", [[], ["--workers", "2"]])

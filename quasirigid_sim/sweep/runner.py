@@ -482,8 +482,12 @@ class _BlockWriter:
 
 
 @contextlib.contextmanager
-def _sigint_deferred() -> Iterator[None]:
-    """A SIGINT while a block is written takes effect once it is written (main thread; else nothing)."""
+def _sigint_deferred(finishing: _SigintDroppedOnceStored | None = None) -> Iterator[None]:
+    """A SIGINT while a block is written takes effect once it is written (main thread; else nothing).
+
+    ``finishing`` (the last block): once it is written the store is whole, so a SIGINT received meanwhile
+    is dropped and SIGINT stays ignored until ``finishing`` exits.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -491,10 +495,37 @@ def _sigint_deferred() -> Iterator[None]:
     previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
     try:
         yield
-    finally:
+    except BaseException:
         signal.signal(signal.SIGINT, previous)
         if received and previous is signal.default_int_handler:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt from None
+        raise
+    if finishing is not None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        finishing.previous = previous
+        return
+    signal.signal(signal.SIGINT, previous)
+    if received and previous is signal.default_int_handler:
+        raise KeyboardInterrupt
+
+
+class _SigintDroppedOnceStored:
+    """From :meth:`arm` (every block stored) to the exit, SIGINT is ignored (main thread; else nothing): the
+    store is whole then, and a Ctrl-C while the cluster shuts down (up to 30 s) or the metadata is
+    consolidated would only report a complete store as interrupted."""
+
+    def __enter__(self) -> _SigintDroppedOnceStored:
+        self.previous: Any = None
+        return self
+
+    def arm(self) -> None:
+        """Every block is stored (if the last one's write has not armed it: :func:`_sigint_deferred`)."""
+        if self.previous is None and threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
 
 
 def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
@@ -638,8 +669,10 @@ def _points(block: tuple[slice, ...]) -> int:
 
 
 def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], client: Any, progress: bool | None,
-                 on_block: Callable[[int], None] | None, done: dict[str, int]) -> None:
-    """Run and store the pending blocks; ``done`` counts what is stored (chunks, points)."""
+                 on_block: Callable[[int], None] | None, done: dict[str, int],
+                 finishing: _SigintDroppedOnceStored | None = None) -> None:
+    """Run and store the pending blocks; ``done`` counts what is stored (chunks, points). ``finishing`` is
+    armed by the last block's write."""
     bar = Progress(sum(_points(b) for b in pending), "points", progress)
     results = _dask_results(spec, pending, client) if client is not None else _local_results(spec, pending)
     writer = _BlockWriter(spec, out)
@@ -647,7 +680,7 @@ def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], c
         with contextlib.closing(results):   # its futures cancelled here, while the client is open
             for block, rows in results:
                 try:
-                    with _sigint_deferred():
+                    with _sigint_deferred(finishing if done["chunks"] + 1 == len(pending) else None):
                         writer.write(block, rows)
                 except OSError as err:
                     raise SweepStopped(f"writing a chunk failed ({err.strerror or err})", out, done["chunks"],
@@ -695,18 +728,20 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
         else:
             _check_store(spec, out)
             pending = _pending(spec, out)
-        with _executor(workers, scheduler, client) as client:
-            if fresh:
-                create_store(spec, out)
-            else:
-                repaired = _repair_coordinates(spec, out)
-                removed = remove_partial_writes(out)
-            _run_pending(spec, out, pending, client, progress, on_block, done)
+        with _SigintDroppedOnceStored() as stored:
+            with _executor(workers, scheduler, client) as client:
+                if fresh:
+                    create_store(spec, out)
+                else:
+                    repaired = _repair_coordinates(spec, out)
+                    removed = remove_partial_writes(out)
+                _run_pending(spec, out, pending, client, progress, on_block, done, stored)
+                stored.arm()
+            import zarr
+
+            zarr.consolidate_metadata(str(out))
     except KeyboardInterrupt:   # also while the cluster starts or the store is created
         raise SweepInterrupted("interrupted (Ctrl-C)", out, done["chunks"], len(pending), done["points"]) from None
-    import zarr
-
-    zarr.consolidate_metadata(str(out))
     return {"points": spec.size, "replicas": spec.replicas, "chunks_run": len(pending), "seconds": time.monotonic() - start,
             "workers": workers or (None if scheduler else default_workers()), "partial_writes_removed": removed,
             "coordinates_repaired": repaired}
