@@ -120,6 +120,8 @@ def throughput() -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("rounds", nargs="?", type=int, default=ROUNDS, help=f"interleaved rounds (default {ROUNDS})")
-    ROUNDS = max(1, parser.parse_args().rounds)
+    ROUNDS = parser.parse_args().rounds
+    if ROUNDS < 1:
+        parser.error(f"argument rounds: an integer ≥ 1, not {ROUNDS}")
     step_costs()
     throughput()

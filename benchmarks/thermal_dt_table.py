@@ -93,7 +93,9 @@ def row(case: str, temperature: float) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("paths", nargs="?", type=int, default=PATHS, help=f"coupled paths per case (default {PATHS})")
-    PATHS = max(1, parser.parse_args().paths)
+    PATHS = parser.parse_args().paths
+    if PATHS < 1:
+        parser.error(f"argument paths: an integer ≥ 1, not {PATHS}")
     for case in CASES:
         for temperature in (0.01, 0.05):
             row(case, temperature)

@@ -203,9 +203,9 @@ def check_thermal_flags(args: argparse.Namespace, params: SimParameters) -> None
     if not params.thermal_noise:
         why = ("only for a run with thermal noise (--temperature > 0 or --thermal adiabatic, on a body that "
                "dissipates: d or gamma > 0, not the rigid model); this run draws no random numbers")
-        for name in ("seed", "sde_dt"):
-            if getattr(args, name) is not None:
-                raise ParameterError(name, getattr(args, name), why)
+        for name, value in (("seed", _seed_arg(args.seed)), ("sde_dt", args.sde_dt)):
+            if value is not None:
+                raise ParameterError(name, value, why)
     if args.heat_capacity is not None and not params.adiabatic:
         raise ParameterError("heat_capacity", args.heat_capacity, "only with --thermal adiabatic (an isothermal "
                              "body is held at T by its bath: its heat capacity plays no part)")
@@ -410,7 +410,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if figures["coordinates_repaired"]:
         print(f"rewrote {figures['coordinates_repaired']} damaged coordinates of {out}")
     runs = (f"{figures['points']} points" if figures["replicas"] is None else
-            f"{figures['points'] // figures['replicas']} points × {figures['replicas']} replicas")
+            f"{figures['points'] // figures['replicas']} points × {figures['replicas']} "
+            f"replica{'s' if figures['replicas'] > 1 else ''}")
     print(f"wrote {out}: {runs}, {figures['chunks_run']} chunks run "
           f"in {figures['seconds']:.1f} s")
     return 0

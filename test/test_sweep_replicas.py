@@ -124,15 +124,33 @@ def test_bad_replicas_are_refused_naming_the_key(tmp_path, replicas, allowed):
 
 def test_replicas_need_thermal_noise_somewhere():
     deterministic = {"base": {"preset": "case_e", "t_end": 20.0}, "axes": {"gamma": [0.1]}, "replicas": 2}
-    with pytest.raises(SpecError, match="'replicas'.*only with thermal noise"):
+    with pytest.raises(SpecError, match="'replicas'.*only where a run has thermal noise"):
         parse_spec(deterministic)
-    with pytest.raises(SpecError, match="'replicas'.*only with thermal noise"):
+    with pytest.raises(SpecError, match="'replicas'.*only where a run has thermal noise"):
         parse_spec({**deterministic, "axes": {"temperature": [0.0]}})
     assert parse_spec({**deterministic, "axes": {"temperature": [0.0, 0.01]}}).shape == (2, 2)
     design = {"base": deterministic["base"], "samples": {"n": 2, "ranges": {"temperature": [0, 0.01]}}, "replicas": 2}
     assert parse_spec(design).dims == ("sample", "replica")
     adiabatic = {**deterministic, "base": {**deterministic["base"], "thermal": "adiabatic", "heat_capacity": 5.0}}
     assert parse_spec(adiabatic).paths == 2
+    # a temperature on a body without dissipation has no noise either (SimParameters.thermal_noise)
+    for base in ({"model": "euler", "temperature": 0.02}, {"temperature": 0.02, "d": 0.0, "gamma": 0.0}):
+        with pytest.raises(SpecError, match="'replicas'.*only where a run has thermal noise"):
+            parse_spec({**deterministic, "base": {**deterministic["base"], **base}, "axes": {"tilt": [0.1]}})
+    rigid = {**deterministic, "base": {**deterministic["base"], "model": "euler", "temperature": 0.02}}
+    with pytest.raises(SpecError, match="'replicas'.*only where a run has thermal noise"):
+        parse_spec(rigid)                                          # a γ axis does not make a rigid body dissipate
+    undamped = {**deterministic, "base": {**deterministic["base"], "temperature": 0.02, "d": 0.0, "gamma": 0.0}}
+    assert parse_spec({**undamped, "axes": {"gamma": [0.0, 0.1]}}).paths == 2   # a point that dissipates
+
+
+def test_a_seed_axis_without_noise_and_a_heat_capacity_axis_without_adiabatic_are_refused():
+    cold = {"base": {"preset": "case_e", "t_end": 20.0}, "axes": {"seed": [1, 2]}}
+    with pytest.raises(SpecError, match="'axes.seed'.*only where a run has thermal noise"):
+        parse_spec(cold)
+    assert parse_spec({**cold, "axes": {"seed": [1, 2], "temperature": [0.01]}}).shape == (2, 1)
+    with pytest.raises(SpecError, match="'samples.ranges.heat_capacity'.*only with base.thermal: adiabatic"):
+        parse_spec({"base": {**THERMAL}, "samples": {"n": 2, "ranges": {"heat_capacity": [1.0, 5.0]}}})
 
 
 def test_maps_of_a_store_with_replicas_draw_the_median(tmp_path):
@@ -164,6 +182,7 @@ def test_distribution_over_replicas_is_drawn_for_chosen_points(tmp_path, capsys)
     bad = [
         (["--at", "gamma=0.1"], "'at'.*missing: d"),
         (["--at", "gamma=0.1,d=0.9"], "'at'.*within \\[0.1, 0.2\\]"),
+        (["--at", "gamma=0.1,d=0.2000011"], "'at'.*within \\[0.1, 0.2\\]"),
         (["--at", "tilt=1,d=0.1"], "'at'.*a point dimension of the store: gamma, d"),
         (["--at", "gamma"], "'at'.*NAME=VALUE"),
         (["--at", "gamma=nan,d=0.1"], "'at'.*NAME=VALUE"),
@@ -177,7 +196,7 @@ def test_distribution_over_replicas_is_drawn_for_chosen_points(tmp_path, capsys)
         assert len(err.strip().splitlines()) == 1 and __import__("re").search(message, err), (extra, err)
         assert not (tmp_path / "bad.png").exists()
     assert main(["sweep-plot", str(out), "--distribution", "M_final", "--out", str(tmp_path / "bad.png")]) == 2
-    assert "'var'" in capsys.readouterr().err
+    assert "'distribution'" in capsys.readouterr().err
     assert main(["sweep-plot", str(out), "--at", "gamma=0.1,d=0.1", "--x", "d", "--y", "gamma", "--out",
                  str(tmp_path / "bad.png")]) == 2
     assert "only with --distribution" in capsys.readouterr().err
@@ -207,7 +226,7 @@ def test_median_interval_covers_the_median_at_its_level():
     hits, bounds = 0, None
     for _ in range(trials):
         values = rng.standard_normal(n)
-        _, lo, hi = median_interval(values)
+        _, lo, hi, reported = median_interval(values)
         hits += lo <= 0.0 <= hi
         ranks = (int(np.sum(values <= lo)), int(np.sum(values <= hi)))   # k and j
         assert bounds in (None, ranks)
@@ -216,5 +235,77 @@ def test_median_interval_covers_the_median_at_its_level():
     exact = stats.binom.cdf(j - 1, n, 0.5) - stats.binom.cdf(k - 1, n, 0.5)
     coverage, error = hits / trials, np.sqrt(exact * (1 - exact) / trials)
     print(f"ranks {k}, {j}: exact coverage {exact:.4f}, simulated {coverage:.4f} ± {error:.4f}")
-    assert abs(coverage - exact) < 4 * error and exact >= 0.95 and j == n + 1 - k
-    assert np.isnan(median_interval(np.array([np.nan]))[0])
+    assert abs(coverage - exact) < 4 * error and exact >= 0.95 and j == n + 1 - k and reported == exact
+
+
+def test_median_interval_reports_its_coverage_below_six_values_and_counts_nan_as_later():
+    # n < 6: no pair of order statistics reaches 95 %; the whole range is returned with its coverage
+    for n in range(1, 7):
+        _, lo, hi, coverage = median_interval(np.arange(float(n)))
+        assert (lo, hi) == (0.0, n - 1.0) and coverage == pytest.approx(1 - 2 * 0.5 ** n)
+    assert median_interval(np.arange(6.0))[3] >= 0.95
+    # a censored time: NaN is later than every value, so 7 NaN of 10 put the median beyond t_end
+    censored = np.array([5.0, 6.0, 7.0] + [np.nan] * 7)
+    assert median_interval(censored)[0] == np.inf
+    assert median_interval(np.array([5.0, 6.0, 7.0, 8.0, np.nan]))[0] == 7.0
+    assert np.isnan(median_interval(np.array([]))[0])
+
+
+def test_a_censored_time_is_later_than_every_value_in_the_maps_median():
+    times = xr.DataArray(np.array([[5.0, 6.0, 7.0, np.nan, np.nan], [5.0, np.nan, 7.0, 8.0, 9.0]]),
+                         dims=("gamma", "replica"), attrs={"units": "time"})
+    angle = times.copy(data=times.values)
+    angle.attrs = {"units": "rad"}
+    ds = xr.Dataset({"relaxation_time": times, "final_precession_angle": angle,
+                     "verdict": (("gamma", "replica"), np.array([[1, 2, 2, 1, 1], [3, 3, 0, 0, 1]], dtype="int8"))})
+    reduced = over_replicas(ds)
+    assert np.array_equal(reduced["relaxation_time"].values, [7.0, 8.0])             # NaN as +∞
+    assert np.array_equal(reduced["final_precession_angle"].values, [6.0, 7.5])      # NaN left out
+    assert reduced["verdict"].values.tolist() == [1, 0]                              # ties: the smallest code
+    more_than_half = ds.assign(relaxation_time=times.copy(data=[[5.0, np.nan, np.nan, np.nan, 1.0]] * 2))
+    assert np.isnan(over_replicas(more_than_half)["relaxation_time"].values).all()
+
+
+def test_the_distribution_figure_holds_every_value_and_the_censored_fraction(tmp_path):
+    from quasirigid_sim.sweep.plot import draw_distributions
+
+    rng = np.random.default_rng(4)
+    values = rng.standard_normal((1, 65_536))                  # the most replicas: 'auto' wants > 80 bins
+    values[0, :1000] = np.nan                                   # not relaxed by t_end
+    ds = xr.Dataset({"relaxation_time": (("gamma", "replica"), values, {"units": "time"}),
+                     "completed": (("gamma", "replica"), np.ones_like(values, dtype="int8"))},
+                    coords={"gamma": [0.1]}, attrs={"t_end": 300.0})
+    fig = draw_distributions(ds, "relaxation_time", [{"gamma": 0}])
+    hist_ax, ecdf_ax = fig.axes[:2]
+    patch = hist_ax.patches[0].get_path().vertices
+    assert patch[:, 0].min() <= np.nanmin(values) and patch[:, 0].max() >= np.nanmax(values)   # every value
+    line = ecdf_ax.lines[0]
+    assert line.get_ydata()[0] == 0.0 and line.get_ydata()[-1] == pytest.approx(64_536 / 65_536)
+    text = hist_ax.get_legend().get_texts()[0].get_text()
+    assert "64536 of 65536 with a value" in text and "(95 %)" in text
+
+
+def test_a_sample_is_chosen_by_its_index_and_labelled_with_its_design_values(tmp_path, capsys):
+    spec = {"base": THERMAL, "samples": {"n": 2, "seed": 1, "design": "random", "ranges": {"gamma": [0.1, 0.3]}},
+            "replicas": 3}
+    out = tmp_path / "s.zarr"
+    run_sweep(parse_spec(spec), out, progress=False)
+    ds = _open(out)
+    from quasirigid_sim.sweep.plot import _point_label
+
+    assert _point_label(ds, {"sample": 1}) == f"sample 1, gamma = {float(ds['gamma'].values[1]):.4g}"
+    assert main(["sweep-plot", str(out), "--distribution", "K_rot", "--at", "sample=1", "--out",
+                 str(tmp_path / "k.png")]) == 0
+    capsys.readouterr()
+    assert main(["sweep-plot", str(out), "--distribution", "K_rot", "--at", "sample=1.5", "--out",
+                 str(tmp_path / "bad.png")]) == 2
+    assert "an integer sample index in [0, 1]" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_local_cluster_gives_the_same_replicas(tmp_path):
+    local, dask = tmp_path / "local.zarr", tmp_path / "dask.zarr"
+    spec = _write(tmp_path, GRID)
+    assert main(["sweep", str(spec), "--out", str(local), "--no-progress"]) == 0
+    assert main(["sweep", str(spec), "--out", str(dask), "--workers", "2", "--no-progress"]) == 0
+    assert _open(dask).identical(_open(local)) and _open(local).sizes["replica"] == 3

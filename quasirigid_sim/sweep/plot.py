@@ -11,6 +11,7 @@ a lightly damped shape") where it applies and against the linear theory where it
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -146,12 +147,12 @@ def scalar_variables(ds: Any) -> list[str]:
                   if set(v.dims) <= grid and v.dims and np.issubdtype(v.dtype, np.number))
 
 
-def check_variable(ds: Any, var: str) -> str:
-    """``var`` if it is a scalar variable of the store, else ParameterError naming 'var'."""
+def check_variable(ds: Any, var: str, name: str = "var") -> str:
+    """``var`` if it is a scalar variable of the store, else ParameterError naming ``name`` (the flag)."""
     allowed = scalar_variables(ds)
     if var not in allowed:
         why = "missing" if var not in ds.variables else "not a scalar per point"
-        raise ParameterError("var", var, f"a scalar variable of the store ({why}): " + ", ".join(allowed))
+        raise ParameterError(name, var, f"a scalar variable of the store ({why}): " + ", ".join(allowed))
     return var
 
 
@@ -235,38 +236,62 @@ def _theory_panel(fig: Any, ax: Any, ds: Any, spec: SweepSpec) -> None:
     ax.set_title(f"tail rate: fit vs theory ({int(ok.sum())} points fitted)")
 
 
-def _mode(values: np.ndarray, axis: int) -> np.ndarray:
-    """The most frequent value along ``axis`` (the smallest of equally frequent ones)."""
-    moved = np.moveaxis(values, axis, -1)
-    flat = moved.reshape(-1, moved.shape[-1])
-    out = np.empty(flat.shape[0], dtype=values.dtype)
-    for i, row in enumerate(flat):
-        kinds, counts = np.unique(row, return_counts=True)
-        out[i] = kinds[np.argmax(counts)]
-    return out.reshape(moved.shape[:-1])
+def is_censored(ds: Any, var: str) -> bool:
+    """True for a time (units ``time``: first_flip_time, relaxation_time, …): there NaN means the event had
+    not happened by t_end, a run censored at t_end, so it counts as later than every value (+∞), not as
+    missing."""
+    return ds[var].attrs.get("units") == "time"
 
 
-def over_replicas(ds: Any) -> Any:
-    """``ds`` with its ``replica`` dimension reduced, what the maps draw: the median of a float variable
-    (of the replicas with a value: NaN only where none has one), the most frequent value of an integer
-    one (verdict, flips, the flags), ``completed`` where every replica is. A Dataset without replicas
-    is returned as it is."""
+def _mode(values: np.ndarray) -> np.ndarray:
+    """The most frequent value along the last axis (of equally frequent ones, the smallest), vectorized:
+    sort each row, and the run of equal values that reaches the greatest length first wins."""
+    ordered = np.sort(values, axis=-1)
+    flat = ordered.reshape(-1, ordered.shape[-1])
+    position = np.arange(flat.shape[1])
+    starts = np.ones(flat.shape, dtype=bool)
+    starts[:, 1:] = flat[:, 1:] != flat[:, :-1]
+    length = position - np.maximum.accumulate(np.where(starts, position, 0), axis=1) + 1
+    best = np.argmax(length, axis=1)
+    return flat[np.arange(flat.shape[0]), best].reshape(ordered.shape[:-1])
+
+
+def _censored_median(values: np.ndarray) -> np.ndarray:
+    """The median along the last axis with NaN as +∞ (a censored time); NaN where it is +∞ (more than half
+    the replicas without the event by t_end), as a map draws a run that never relaxed."""
+    median = np.median(np.where(np.isnan(values), np.inf, values), axis=-1)
+    return np.where(np.isinf(median), np.nan, median)
+
+
+def over_replicas(ds: Any, names: list[str] | None = None) -> Any:
+    """``ds`` with its ``replica`` dimension reduced, what the maps draw, for the variables ``names`` (all
+    if None): the median of a float variable (a time's NaN, not by t_end, counted as later than every
+    value; other floats over the replicas with a value), the most frequent value of an integer one
+    (verdict, the flags; of equally frequent ones, the smallest code), ``completed`` where every replica
+    is. A Dataset without replicas is returned as it is; one replica is selected, not reduced."""
     if "replica" not in ds.dims:
         return ds
+    if ds.sizes["replica"] == 1:
+        return ds.isel(replica=0, drop=True)
     import xarray as xr
 
     reduced = {}
-    for name, var in ds.data_vars.items():
+    for name in names or list(ds.data_vars):
+        var = ds[name]
         if "replica" not in var.dims:
             reduced[name] = var
-        elif name == "completed":
+            continue
+        if name == "completed":
             reduced[name] = var.min("replica")
-        elif np.issubdtype(var.dtype, np.floating):
-            reduced[name] = var.median("replica", skipna=True)
         else:
-            reduced[name] = xr.apply_ufunc(_mode, var, input_core_dims=[["replica"]], kwargs={"axis": -1})
+            core = (_censored_median if is_censored(ds, name) else
+                    (lambda v: np.nanmedian(v, axis=-1)) if np.issubdtype(var.dtype, np.floating) else _mode)
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN points: NaN, as intended
+                reduced[name] = xr.apply_ufunc(core, var, input_core_dims=[["replica"]])
         reduced[name].attrs = var.attrs
-    return xr.Dataset(reduced, attrs=ds.attrs).drop_vars("replica", errors="ignore")
+    return xr.Dataset(reduced, coords={k: v for k, v in ds.coords.items() if "replica" not in v.dims},
+                      attrs=ds.attrs)
 
 
 def draw_sweep(ds: Any, spec: SweepSpec, x: str, y: str, var: str = "relaxation_time",
@@ -277,7 +302,9 @@ def draw_sweep(ds: Any, spec: SweepSpec, x: str, y: str, var: str = "relaxation_
     from matplotlib.figure import Figure
 
     replicas = ds.sizes.get("replica")
-    ds = over_replicas(ds)
+    drawn = sorted({var, "tail_rate", "verdict", "last_flip_time", "completed", "tail_fit", "tail_rate_theory",
+                    "tail_theory"} & set(ds.data_vars))
+    ds = over_replicas(ds, drawn)
     others = [d for d in ds.dims if d not in (x, y, "axis")]
     view = ds.isel({d: 0 for d in others}).transpose(y, x, ...)
     xs, ys = np.asarray(view[x].values, dtype=float), np.asarray(view[y].values, dtype=float)
@@ -326,6 +353,10 @@ def plot_sweep(store: Path, x: str, y: str, out: Path, overwrite: bool = False, 
 
 #: points drawn without --at: every point of a store with at most this many
 MAX_DEFAULT_POINTS = 8
+#: the most histogram bins (over the whole range of the values)
+MAX_BINS = 80
+#: an --at value within this share of an axis's extent beyond its ends is its end (6 digits, as :g prints)
+AT_TOLERANCE = 5e-6
 
 
 def parse_at(text: str) -> dict[str, float]:
@@ -344,9 +375,26 @@ def parse_at(text: str) -> dict[str, float]:
     return chosen
 
 
+def _index_of(ds: Any, dim: str, value: float) -> int:
+    """The index along ``dim`` of an --at value: a sample by its index, a grid value nearest the one given
+    within the axis's extent (its ends as printed: AT_TOLERANCE); ParameterError naming 'at'."""
+    if dim == "sample":
+        if not (value.is_integer() and 0 <= value < ds.sizes[dim]):
+            raise ParameterError("at", f"sample={value:g}", f"an integer sample index in [0, {ds.sizes[dim] - 1}]")
+        return int(value)
+    values = np.asarray(ds[dim].values, dtype=float)
+    lo, hi = values.min(), values.max()
+    span = AT_TOLERANCE * max(abs(lo), abs(hi), hi - lo)
+    if not lo - span <= value <= hi + span:
+        raise ParameterError("at", f"{dim}={value!r}", f"a value of {dim} within [{float(lo)!r}, {float(hi)!r}] "
+                             "(the store's)")
+    return int(np.argmin(np.abs(values - value)))
+
+
 def select_points(ds: Any, chosen: list[dict[str, float]]) -> list[dict[str, int]]:
-    """The index of each chosen point along the store's point dimensions: a grid value nearest the one given
-    (within the axis's extent), a sample by its index; ParameterError naming 'at' for any other."""
+    """The index of each chosen point along the store's point dimensions (:func:`_index_of`; a dimension of
+    one value may be left out); every point, if none is chosen and the store has at most
+    MAX_DEFAULT_POINTS. ParameterError naming 'at'."""
     dims = [d for d in ds.dims if d not in ("axis", "replica")]
     if not chosen:
         points = int(np.prod([ds.sizes[d] for d in dims]))
@@ -365,81 +413,111 @@ def select_points(ds: Any, chosen: list[dict[str, float]]) -> list[dict[str, int
             raise ParameterError("at", ",".join(f"{k}={v:g}" for k, v in given.items()),
                                  "a value for every point dimension with more than one value (missing: "
                                  + ", ".join(missing) + ")")
-        index = {}
-        for d in dims:
-            values = np.asarray(ds[d].values, dtype=float)
-            if d not in given:
-                index[d] = 0
-                continue
-            value = given[d]
-            span = max(abs(values).max(), 1.0) * 1e-9
-            if not values.min() - span <= value <= values.max() + span:
-                raise ParameterError("at", f"{d}={value:g}", f"a value of {d} within [{values.min():g}, "
-                                     f"{values.max():g}] (the store's)")
-            index[d] = int(np.argmin(np.abs(values - value)))
-        selected.append(index)
+        selected.append({d: _index_of(ds, d, given[d]) if d in given else 0 for d in dims})
     return selected
 
 
-def median_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
-    """The median of the finite ``values`` and its distribution-free confidence interval [x₍ₖ₎, x₍ₙ₋ₖ₊₁₎]:
-    it holds the true median when k ≤ B ≤ n − k for B ~ binomial(n, ½) (the values below it), so k is
-    the largest with 2 P(B ≤ k − 1) ≤ 1 − level (the whole range where none is: n < 6 at 95 %). NaN if
-    there is no finite value."""
+def median_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, float, float, float]:
+    """The median of ``values`` and its distribution-free confidence interval [x₍ₖ₎, x₍ₙ₋ₖ₊₁₎], with the
+    interval's exact coverage.
+
+    It holds the true median when k ≤ B ≤ n − k for B ~ binomial(n, ½) (the values below it), so k is
+    the largest with 2 P(B ≤ k − 1) ≤ 1 − level; where no k reaches the level (n < 6 at 95 %), k = 1, the
+    whole range, with its lower coverage. NaN values count as +∞ (a censored time: pass finite values
+    only for another variable), so the median and the upper end may be +∞. All NaN for no values.
+    """
     from scipy.stats import binom
 
-    finite = np.sort(values[np.isfinite(values)])
-    n = finite.size
+    ordered = np.sort(np.where(np.isnan(values), np.inf, values))
+    n = ordered.size
     if not n:
-        return math.nan, math.nan, math.nan
+        return math.nan, math.nan, math.nan, math.nan
     below = int(binom.ppf((1 - level) / 2, n, 0.5))   # the least m with P(B ≤ m) ≥ α/2
-    k = below if binom.cdf(below, n, 0.5) > (1 - level) / 2 else below + 1   # so P(B ≤ k − 1) ≤ α/2
-    k = max(k, 1)
-    return float(np.median(finite)), float(finite[k - 1]), float(finite[n - k])
+    k = max(1, below if binom.cdf(below, n, 0.5) > (1 - level) / 2 else below + 1)   # P(B ≤ k − 1) ≤ α/2
+    coverage = 1.0 - 2.0 * float(binom.cdf(k - 1, n, 0.5))
+    middle = n // 2
+    median = ordered[middle] if n % 2 else 0.5 * (ordered[middle - 1] + ordered[middle])
+    return float(median), float(ordered[k - 1]), float(ordered[n - k]), coverage
+
+
+def _point_label(ds: Any, point: dict[str, int]) -> str:
+    """A point's coordinates: its grid values, or a sample's index and design values."""
+    parts = []
+    for dim, i in point.items():
+        if dim == "sample":
+            design = [name for name, c in ds.coords.items() if c.dims == ("sample",) and name != "sample"]
+            parts.append(f"sample {i}" + "".join(f", {n} = {float(ds[n].values[i]):.4g}" for n in design))
+        elif ds.sizes[dim] > 1:
+            parts.append(f"{dim} = {float(ds[dim].values[i]):g}")
+    return ", ".join(parts) or "the point"
+
+
+def _interval_text(values: np.ndarray, censored: bool, t_end: float) -> str:
+    median, lo, hi, coverage = median_interval(values if censored else values[np.isfinite(values)])
+
+    def shown(v: float) -> str:
+        return f"> t_end = {t_end:g}" if math.isinf(v) else f"{v:.4g}"
+
+    if math.isnan(median):
+        return "no value"
+    level = "95 %" if coverage >= 0.95 else f"only {coverage:.1%}: too few replicas for 95 %"
+    return f"median {shown(median)} [{shown(lo)}, {shown(hi)}] ({level})"
 
 
 def draw_distributions(ds: Any, var: str, points: list[dict[str, int]]) -> Any:
-    """The figure: the distribution of ``var`` over each chosen point's replicas, a histogram (density) and
-    the empirical distribution function; a run without a value (NaN: e.g. not relaxed by t_end) counts in
-    the ECDF's denominator, so its curve ends below 1 by the fraction without one."""
+    """The figure: the distribution of ``var`` over each chosen point's (computed) replicas, a histogram
+    (density of the runs with a value, bins over the whole range) and the empirical distribution function.
+
+    A time's NaN (not by t_end) is censored: it counts in the ECDF's denominator, so that curve ends below
+    1 by the fraction without a value, and in the median as later than every value (``> t_end`` where
+    more than half are). Another variable's NaN is left out of both.
+    """
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(12, 4.6), layout="constrained")
     hist_ax, ecdf_ax = fig.subplots(1, 2)
-    samples = [np.asarray(ds[var].isel(p).values, dtype=float).ravel() for p in points]
-    complete = [np.asarray(ds["completed"].isel(p).values).ravel() == 1 for p in points]
-    samples = [s[c] for s, c in zip(samples, complete, strict=True)]
-    finite = np.concatenate([s[np.isfinite(s)] for s in samples]) if samples else np.empty(0)
-    integral = np.issubdtype(ds[var].dtype, np.integer)
-    if finite.size and integral:
-        bins = np.arange(finite.min() - 0.5, finite.max() + 1.5)
-    elif finite.size:
-        bins = np.histogram_bin_edges(finite, bins="auto")[:81] if finite.min() < finite.max() else 10
+    censored = is_censored(ds, var)
+    t_end = float(ds.attrs.get("t_end", math.nan))
+    samples = []
+    for point in points:
+        values = np.asarray(ds[var].isel(point).values, dtype=float).ravel()
+        done = np.asarray(ds["completed"].isel(point).values).ravel() == 1
+        samples.append(values[done])
+    finite = np.concatenate([v[np.isfinite(v)] for v in samples])
+    if finite.size and np.issubdtype(ds[var].dtype, np.integer):
+        bins: Any = np.arange(finite.min() - 0.5, finite.max() + 1.5)
+        if bins.size > MAX_BINS + 1:
+            bins = np.histogram_bin_edges(finite, bins=MAX_BINS)
+    elif finite.size and finite.min() < finite.max():
+        auto = np.histogram_bin_edges(finite, bins="auto").size - 1
+        bins = np.histogram_bin_edges(finite, bins=min(auto, MAX_BINS))
     else:
         bins = 10
     units = ds[var].attrs.get("units", "")
     label = var.replace("_", " ") + (f" ({units})" if units not in ("", "1") else "")
     for point, values in zip(points, samples, strict=True):
-        where = ", ".join(f"{d} = {ds[d].values[i]:g}" for d, i in point.items() if ds.sizes[d] > 1 or d != "sample")
-        median, lo, hi = median_interval(values)
-        n, n_value = values.size, int(np.isfinite(values).sum())
-        text = (f"{where}: median {median:.4g} [{lo:.4g}, {hi:.4g}]" if n_value else f"{where}: no value")
-        text += f", {n_value} of {n} with a value"
-        shown = values[np.isfinite(values)]
+        where = _point_label(ds, point)
+        counted = values if censored else values[np.isfinite(values)]
+        shown = np.sort(values[np.isfinite(values)])
+        text = f"{where}: {_interval_text(values, censored, t_end)}, {shown.size} of {values.size} with a value"
         if shown.size:
             hist_ax.hist(shown, bins=bins, density=True, histtype="step", linewidth=1.4, label=text)
-            ecdf_ax.step(np.sort(shown), np.arange(1, shown.size + 1) / n, where="post", label=where)
+            fraction = np.arange(1, shown.size + 1) / counted.size
+            ecdf_ax.step(np.concatenate([[shown[0]], shown]), np.concatenate([[0.0], fraction]), where="post",
+                         label=where)
         else:
-            hist_ax.plot([], [], label=text)
+            hist_ax.plot([], [], " ", label=text)
     hist_ax.set_xlabel(label)
     hist_ax.set_ylabel("density (runs with a value)")
-    hist_ax.set_title(f"{var} over the replicas (median and its 95 % interval)")
+    hist_ax.set_title(f"{var} over the replicas (median and its interval)")
     hist_ax.legend(fontsize=7)
     ecdf_ax.set_xlabel(label)
     ecdf_ax.set_ylabel("fraction of replicas ≤ value")
     ecdf_ax.set_ylim(0, 1.02)
-    ecdf_ax.set_title("empirical distribution (runs without a value: the gap below 1)")
-    ecdf_ax.legend(fontsize=7)
+    ecdf_ax.set_title("empirical distribution" + ("\n(runs without a value by t_end: the gap below 1)" if censored
+                                                   else "\n(of the runs with a value)"), fontsize=10)
+    if ecdf_ax.get_legend_handles_labels()[0]:
+        ecdf_ax.legend(fontsize=7)
     return fig
 
 
@@ -447,8 +525,8 @@ def plot_distributions(store: Path, var: str, at: list[str], out: Path, overwrit
                        dpi: int = 110) -> Path:
     """Draw :func:`draw_distributions` of a sweep store with replicas into ``out``.
 
-    The output path is checked first, then the store (it must have a ``replica`` dimension), ``var`` and
-    every --at (ParameterError, nothing drawn).
+    The output path is checked first, then the store (it must have a ``replica`` dimension), ``var``
+    (ParameterError naming 'distribution') and every --at (naming 'at'); nothing is drawn before.
     """
     out = check_plot_output(Path(out), overwrite)
     if not (isinstance(dpi, int) and 10 <= dpi <= 1200):
@@ -458,7 +536,7 @@ def plot_distributions(store: Path, var: str, at: list[str], out: Path, overwrit
     if "replica" not in ds.dims:
         raise ParameterError("store", str(store), "a sweep with replicas for --distribution (a 'replica' "
                              "dimension: 'replicas: N' in its spec)")
-    check_variable(ds, var)
+    check_variable(ds, var, "distribution")
     points = select_points(ds, chosen)
     fig = draw_distributions(ds, var, points)
     try:

@@ -480,21 +480,44 @@ def parse_spec(raw: Any, folder: str | Path | None = None) -> SweepSpec:
         for name, values in axes.items():
             for v in (values.min(), values.max()) if extremes else values:
                 _validate_point(base_values, base, {name: float(v)}, f"axes.{name}")
-        points, temperatures, kind = size, axes.get("temperature"), "random"
+        points, swept = size, dict(axes)
     else:
         design, names = _design(raw["samples"], base_values, base, chunk)
-        points, temperatures = design.shape[0], raw["samples"]["ranges"].get("temperature")
-        kind = raw["samples"].get("design", "lhs")
-    replicas = _replicas(raw, base, temperatures, points, len(names), chunk, kind)
+        points, swept = design.shape[0], {name: np.array(raw["samples"]["ranges"][name], dtype=float) for name in names}
+    noisy = _noisy(base, swept)
+    where = "axes" if has_axes else "samples.ranges"
+    if "seed" in swept and not noisy:
+        raise SpecError(f"{where}.seed", "a seed only where a run has thermal noise (" + NOISE_TEXT + "): without it "
+                        "no run draws a random number", swept["seed"].tolist())
+    if "heat_capacity" in swept and not base.adiabatic:
+        raise SpecError(f"{where}.heat_capacity", "a heat capacity only with base.thermal: adiabatic (an isothermal "
+                        "body is held at T by its bath)", swept["heat_capacity"].tolist())
+    replicas = _replicas(raw, noisy, points, len(names), chunk)
     source = {**dict(raw), "base": {**base_values, "t_end": t_end, "dt_out": dt_out}}
     return SweepSpec(base_values, base, t_end, dt_out, settings, axes, design, names, chunk, source, replicas)
 
 
-def _replicas(raw: Mapping[str, Any], base: SimParameters, temperatures: Any, points: int, design_dims: int,
-              chunk: int, design: str) -> int | None:
+#: what gives a run thermal noise (SimParameters.thermal_noise), for messages
+NOISE_TEXT = ("T > 0 or thermal: adiabatic, on a body that dissipates: d or gamma above 0, not model: euler")
+
+
+def _noisy(base: SimParameters, swept: Mapping[str, np.ndarray]) -> bool:
+    """Whether some run of the spec has thermal noise (:attr:`SimParameters.thermal_noise` at some point):
+    a temperature above 0 or adiabatic, on a body that dissipates. ``swept``: each swept name's values
+    (a grid axis) or [low, high] (a range)."""
+    def above_zero(*names: str) -> bool:
+        return any(name in swept and float(np.max(swept[name])) > 0 for name in names)
+
+    hot = base.temperature > 0 or base.adiabatic or above_zero("temperature")
+    dissipates = not base.rigid and (bool(np.any(base.d > 0) or np.any(base.gamma > 0))
+                                     or above_zero(*(f"{k}{i}" for k in ("d", "gamma") for i in ("", 1, 2, 3))))
+    return hot and dissipates
+
+
+def _replicas(raw: Mapping[str, Any], noisy: bool, points: int, design_dims: int, chunk: int) -> int | None:
     """``replicas`` (None if absent): an integer in [1, REPLICA_LIMIT], only where a run has thermal noise
-    (``temperatures``: a temperature axis's values or range, None if not swept), the runs (points ×
-    replicas) within the driver's memory limit."""
+    (``noisy``), the runs (points × replicas) within the driver's memory limit (their blocks: a design's
+    own bytes are per point, checked with ``samples.n``)."""
     from ..core.layout import REPLICA_LIMIT
 
     if "replicas" not in raw:
@@ -502,13 +525,12 @@ def _replicas(raw: Mapping[str, Any], base: SimParameters, temperatures: Any, po
     replicas = _integer("replicas", raw["replicas"], 1, f"an integer in [1, {REPLICA_LIMIT}] (paths per point)")
     if replicas > REPLICA_LIMIT:
         raise SpecError("replicas", f"an integer in [1, {REPLICA_LIMIT}] (the random streams' room)", replicas)
-    noisy = base.temperature > 0 or base.adiabatic or (temperatures is not None and float(np.max(temperatures)) > 0)
     if not noisy:
-        raise SpecError("replicas", "only with thermal noise (base.temperature > 0, thermal: adiabatic, or a "
-                        "temperature axis or range above 0): without it every replica is the same path", replicas)
-    if points * replicas > max_points(design_dims, chunk, design):
-        raise SpecError("replicas", limit_text(design_dims, chunk, design) + f" ({points:,} points × replicas)",
-                        replicas)
+        raise SpecError("replicas", f"only where a run has thermal noise ({NOISE_TEXT}): without it every replica "
+                        "is the same path", replicas)
+    if points * replicas > max_points(design_dims, chunk, "random"):
+        raise SpecError("replicas", limit_text(design_dims, chunk, "random").replace(" points:", " runs:", 1)
+                        + f" ({points:,} points × replicas)", replicas)
     return replicas
 
 
