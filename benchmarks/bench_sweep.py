@@ -10,7 +10,7 @@
    vs a loop of plain solve_ivp(DOP853) on a subset, extrapolated
    [batched ≥ 1.8× the loop, ≥ 300 runs/s].
 2. Start-up: `quasirigid-sim --help` beside `python -c pass` and `import numpy`
-   [< 0.3 s], and a whole 1-point sweep process [< 1 s]; best and median of repeats.
+   [< 0.3 s], and a whole 1-point sweep process [< 1 s]; best and median of repeats, wall and CPU.
 3. Whole process: `quasirigid-sim sweep` on issue 15's box as a 3000-point random design
    (t_end 300) against the in-process run_batch of the same bodies on every core, alternated
    [≥ 90 %, start-up included].
@@ -20,8 +20,8 @@
 5. 10⁷ points of a random design at t_end 0.1 (child processes, so the figures are their own):
    the driver's peak RSS locally, and the driver's and each worker's on a 2-worker
    LocalCluster [≤ 500 MB each]; time per point.
-6. 10⁶ points at t_end 0.1: local vs a 2-worker Dask LocalCluster, cluster start included,
-   alternated [within 10 %].
+6. 10⁶ points at t_end 0.1: local vs a 2-worker Dask LocalCluster, alternated [within 10 %]: the
+   cluster started by run_sweep (its start included) and one already running; the fixed cost.
 
     .venv/bin/python benchmarks/bench_sweep.py [--quick] [--only 2,3,...]
 """
@@ -166,38 +166,49 @@ def _design(n: int, t_end: float, chunk: int, seed: int = 3) -> dict:
 
 
 def _wall(argv: list[str]) -> float:
+    return _run(argv)[0]
+
+
+def _run(argv: list[str]) -> tuple[float, float]:
+    """Wall seconds and CPU seconds (user + system) of a child process."""
+    before = os.times()
     start = time.perf_counter()
     subprocess.run(argv, check=True, capture_output=True)
-    return time.perf_counter() - start
+    wall, after = time.perf_counter() - start, os.times()
+    return wall, (after.children_user - before.children_user) + (after.children_system - before.children_system)
 
 
 def bench_startup(reps: int) -> None:
-    """[2] --help and a 1-point sweep, each a fresh process."""
+    """[2] --help and a 1-point sweep, each a fresh process: wall and CPU (user + system) seconds."""
     py = sys.executable
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "one.yaml"
         spec.write_text(json.dumps(_design(1, 1.0, 1)))
         _wall([str(BIN / "quasirigid-sim"), "sweep", str(spec), "--out", f"{tmp}/warm.zarr", "--no-progress"])
-        times: dict[str, list[float]] = {}
+        times: dict[str, list[tuple[float, float]]] = {}
         for k in range(reps):
             for key, argv in (("python -c pass", [py, "-c", "pass"]), ("python -c 'import numpy'", [py, "-c", "import numpy"]),
                               ("quasirigid-sim --help", [str(BIN / "quasirigid-sim"), "--help"]),
                               ("quasirigid-sim sweep (1 point)", [str(BIN / "quasirigid-sim"), "sweep", str(spec), "--out",
                                                                   f"{tmp}/one{k}.zarr", "--no-progress"])):
-                times.setdefault(key, []).append(_wall(argv))
-    print(f"[2] start-up, {reps} fresh processes each, best / median; load average {os.getloadavg()[0]:.1f}")
+                times.setdefault(key, []).append(_run(argv))
+    print(f"[2] start-up, {reps} fresh processes each, wall best / median, CPU (user + system) best / median; "
+          f"load average {os.getloadavg()[0]:.1f}")
     for key, target in (("python -c pass", ""), ("python -c 'import numpy'", ""), ("quasirigid-sim --help", "[< 0.3 s]"),
                         ("quasirigid-sim sweep (1 point)", "[< 1 s]")):
-        print(f"    {key:32s} {min(times[key]):6.3f} s / {np.median(times[key]):6.3f} s   {target}")
+        wall, cpu = (np.array([t[i] for t in times[key]]) for i in (0, 1))
+        print(f"    {key:32s} {wall.min():6.3f} s / {np.median(wall):6.3f} s   CPU {cpu.min():6.3f} s / "
+              f"{np.median(cpu):6.3f} s   {target}")
 
 
 def bench_whole_process(n: int, reps: int, t_end: float = 300.0) -> None:
-    """[3] the CLI's sweep against run_batch of the same bodies in this process."""
+    """[3] the CLI's sweep against run_batch of the same bodies in this process; between them run_sweep in
+    this process (the chunks' pipeline and writes, without the start-up)."""
     raw = _design(n, t_end, 256)
     spec = parse_spec(raw)
     bodies = spec.bodies(np.arange(spec.size))
     run_batch(bodies.subset(np.arange(16)), 2.0, spec.dt_out)
-    inproc, cli = [], []
+    inproc, sweep, cli = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "spec.yaml"
         path.write_text(json.dumps(raw))
@@ -205,15 +216,19 @@ def bench_whole_process(n: int, reps: int, t_end: float = 300.0) -> None:
             start = time.perf_counter()
             run_batch(bodies, spec.t_end, spec.dt_out, spec.settings)
             inproc.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            run_sweep(parse_spec(raw), Path(tmp) / f"r{k}.zarr", progress=False)
+            sweep.append(time.perf_counter() - start)
             cli.append(_wall([str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", f"{tmp}/s{k}.zarr",
                               "--no-progress"]))
-    ratio = np.array(inproc) / np.array(cli)
     print(f"[3] whole process: {n} points (issue 15's box, random design), t_end {t_end:g}, {default_workers()} cores, "
-          f"chunk 256, {reps} alternated repetitions")
+          f"chunk 256, {reps} alternated repetitions; load average {os.getloadavg()[0]:.1f}")
     print(f"    run_batch in process   {n / np.median(inproc):7.0f} runs/s   ({_spread(inproc)} s)")
+    print(f"    run_sweep in process   {n / np.median(sweep):7.0f} runs/s   ({_spread(sweep)} s: chunks and writes)")
     print(f"    quasirigid-sim sweep   {n / np.median(cli):7.0f} runs/s   ({_spread(cli)} s, start-up and writes "
           "included)")
-    print(f"    sweep / run_batch      {_spread(list(ratio))}   [≥ 0.9]")
+    print(f"    run_sweep / run_batch  {_spread(list(np.array(inproc) / np.array(sweep)))}")
+    print(f"    sweep / run_batch      {_spread(list(np.array(inproc) / np.array(cli)))}   [≥ 0.9]")
 
 
 def bench_overhead(n: int, reps: int, chunk: int = 50_000) -> None:
@@ -290,17 +305,44 @@ def bench_memory(n: int, chunk: int = 50_000) -> None:
 
 
 def bench_dask(n: int, reps: int, chunk: int = 50_000) -> None:
-    """[6] local vs a 2-worker LocalCluster (started by run_sweep, so its start counts), alternated."""
+    """[6] local vs a 2-worker LocalCluster, alternated: started by run_sweep (``--workers 2``: its start
+    counts), and already running (``client=``: a long-lived cluster, as in the README's HPC example)."""
+    from dask.distributed import Client
+
+    from quasirigid_sim.sweep.runner import local_cluster
+
     spec = parse_spec(_design(n, 0.1, chunk))
-    local, dask = [], []
+    local, started, running = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        run_sweep(spec, Path(tmp) / "warm.zarr", progress=False)
-        for k in range(reps):
-            local.append(run_sweep(spec, Path(tmp) / f"local{k}.zarr", progress=False)["seconds"])
-            dask.append(run_sweep(spec, Path(tmp) / f"dask{k}.zarr", workers=2, progress=False)["seconds"])
-    print(f"[6] {n:.0e} points, t_end 0.1, chunk {chunk}, {reps} alternated repetitions: local {_spread(local)} s, "
-          f"2-worker LocalCluster {_spread(dask)} s (cluster start included)")
-    print(f"    dask / local {_spread(list(np.array(dask) / np.array(local)))}   [≤ 1.1]")
+
+        def sweep(name: str, **kw: object) -> float:
+            seconds = run_sweep(spec, Path(tmp) / name, progress=False, **kw)["seconds"]
+            shutil.rmtree(Path(tmp) / name)
+            return seconds
+
+        sweep("warm.zarr")   # this process's kernels loaded, as a running cluster's are after its first sweep
+        start = time.perf_counter()
+        cluster = local_cluster(2)
+        client = Client(cluster)
+        cluster_start = time.perf_counter() - start
+        try:
+            first = sweep("first.zarr", client=client)   # the workers import the core and load its kernels
+            for k in range(reps):
+                local.append(sweep(f"local{k}.zarr"))
+                started.append(sweep(f"dask{k}.zarr", workers=2))
+                running.append(sweep(f"running{k}.zarr", client=client))
+        finally:
+            client.close()
+            cluster.close()
+    print(f"[6] {n:.0e} points, t_end 0.1, chunk {chunk}, {reps} alternated repetitions; load average "
+          f"{os.getloadavg()[0]:.1f}")
+    print(f"    local {_spread(local)} s; 2-worker LocalCluster started by run_sweep {_spread(started)} s, "
+          f"already running {_spread(running)} s")
+    print(f"    started / local {_spread(list(np.array(started) / np.array(local)))}   [≤ 1.1]")
+    print(f"    running / local {_spread(list(np.array(running) / np.array(local)))}   [≤ 1.1]")
+    print(f"    fixed cost: the cluster's start {cluster_start:.2f} s (scheduler, 2 nannies spawning their workers); "
+          f"its first sweep {first:.2f} s, {first - np.median(running):.2f} s more than the next ones (the workers "
+          "import the core and load its kernels)")
 
 
 def main() -> None:

@@ -66,6 +66,54 @@ def test_the_cli_starts_without_the_compiled_core_or_the_store_libraries():
     assert helped and loaded == []
 
 
+SWEEP_PROBE = """
+import json, sys
+measured = "coverage" in sys.modules   # a coverage run (pytest-cov in subprocesses): numba then keeps it
+from quasirigid_sim.cli import main
+code = main(['sweep', sys.argv[1], '--out', sys.argv[2], '--no-progress'])
+from numba.core.dispatcher import Dispatcher
+kernels = {f"{name.split('.')[-1]}.{attr}": value for name, module in list(sys.modules.items())
+           if name.startswith('quasirigid_sim.core.') for attr, value in vars(module).items()
+           if isinstance(value, Dispatcher) and value.py_func.__module__ == name}
+print(json.dumps({"code": code, "loaded": sorted(k for k, v in kernels.items() if v.signatures),
+                  "kernels": len(kernels), "modules": sorted(set(sys.modules) - ({"coverage"} if measured else set()))}))
+"""
+
+
+@pytest.mark.parametrize("temperature", [0.0, 0.01])
+def test_a_sweep_process_loads_only_the_kernels_its_bodies_run_and_no_scipy_linalg(tmp_path, temperature):
+    spec = tmp_path / "one.yaml"
+    spec.write_text(json.dumps({"base": {"preset": "case_e", "t_end": 0.5, "temperature": temperature},
+                                "samples": {"n": 2, "seed": 3, "design": "random", "ranges": {"d": [0.02, 0.4]}}}))
+    done = subprocess.run([sys.executable, "-c", SWEEP_PROBE, str(spec), str(tmp_path / "s.zarr")],
+                          capture_output=True, text=True, check=True)
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["code"] == 0 and got["kernels"] > 50   # the probe sees the core's kernels
+    stochastic = [k for k in got["loaded"] if k.split(".")[0] in ("thermal", "sde", "rng")]
+    if temperature == 0:   # the batch's driver and its workspace views, nothing of the stochastic path
+        assert got["loaded"] == ["lanes.advance_batch", "lanes.lane_views"]
+    else:   # the control: a thermal spec does load the stochastic kernels, so the probe can see them
+        assert stochastic
+    # numba imports scipy.linalg only to probe for BLAS (core/_compiled.py), the sweep needs neither it
+    # nor the analysis libraries
+    heavy = {"scipy.linalg", "scipy.stats", "xarray", "pandas", "matplotlib", "dask", "distributed", "coverage"}
+    assert heavy.isdisjoint(got["modules"]), heavy & set(got["modules"])
+    assert "numba.np.arraymath" in got["modules"]   # numba's registries did load (the kernels ran)
+
+
+def test_numba_compiles_blas_calls_after_its_scipy_probe_was_deferred():
+    """What the deferral of scipy.linalg must not break: other code's np.dot and np.correlate in numba."""
+    probe = ("import sys\nimport numpy as np\nimport quasirigid_sim.core._compiled\nimport numba\n"
+             "assert 'scipy.linalg' not in sys.modules\n"
+             "dot = numba.njit(lambda a, b: np.dot(a, b))\ncorr = numba.njit(lambda a, b: np.correlate(a, b))\n"
+             "a, b = np.arange(6.0).reshape(2, 3), np.arange(3.0)\n"
+             "assert np.array_equal(dot(a, b), a @ b)\n"
+             "assert np.array_equal(corr(np.arange(5.0), b), np.correlate(np.arange(5.0), b))\n"
+             "import numba.np.arraymath as m\nprint(m._HAVE_BLAS, 'scipy.linalg' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["True", "True"]
+
+
 def test_the_template_is_metadata_and_coordinates_only(tmp_path):
     spec = parse_spec({"base": {"t_end": 0.1}, "chunk": 1000,
                        "samples": {"n": 300_000, "seed": 1, "design": "random", "ranges": {"d": [0, 0.4]}}})

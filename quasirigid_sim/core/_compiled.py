@@ -12,13 +12,60 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.abc
+import importlib.util
 import os
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import numba
-from numba.core import config as numba_config
+
+class _Deferred(importlib.abc.MetaPathFinder):
+    """Refuses to import ``names`` (ModuleNotFoundError) while it is on ``sys.meta_path``."""
+
+    def __init__(self, names: set[str]) -> None:
+        self.names = names
+
+    def find_spec(self, name: str, path: Any, target: Any = None) -> None:
+        if name in self.names:
+            raise ModuleNotFoundError(f"{name} is imported when it is used", name=name)
+        return None
+
+
+@contextlib.contextmanager
+def _deferring(names: set[str]) -> Iterator[None]:
+    finder = _Deferred(names - set(sys.modules))   # a module already imported stays what it is
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        sys.meta_path.remove(finder)
+
+
+def _import_numba() -> None:
+    """numba without the two imports it makes only to probe, which are most of a short process's start-up.
+
+    * ``coverage``: numba imports it, if installed, to report the lines of compiled code to a running
+      coverage measurement; none runs unless coverage was imported before (then it is kept).
+    * ``scipy.linalg`` (0.25-0.4 s with the numpy.f2py it pulls in): numba's first kernel load imports its
+      registries, and ``numba.np.arraymath`` imports ``scipy.linalg.cython_blas`` there only to set
+      ``_HAVE_BLAS`` (whether np.correlate/np.convolve may call np.dot). The kernels of the core use no
+      BLAS. The flag is set back to what it would have been (scipy is installed), so that other code's
+      np.dot, np.linalg and np.correlate compile as before: numba imports scipy.linalg when it types them
+      (``ensure_blas``), and its compiled code finds the BLAS functions at run time by importing it.
+    """
+    with _deferring({"coverage"}):
+        import numba  # noqa: F401
+    if "numba.np.arraymath" not in sys.modules:
+        with _deferring({"scipy.linalg"}):
+            import numba.np.arraymath as arraymath
+        arraymath._HAVE_BLAS = importlib.util.find_spec("scipy") is not None
+
+
+_import_numba()
+import numba  # noqa: E402  (imported above, without its probes)
+from numba.core import config as numba_config  # noqa: E402
 
 CORE_DIR = Path(__file__).resolve().parent
 

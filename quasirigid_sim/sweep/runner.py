@@ -495,16 +495,20 @@ def _sigint_deferred() -> Iterator[None]:
 
 
 def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
-                   ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
-    """Results as they finish, on threads of this process: one chunk per core at a time (all cores on
-    each chunk when there are fewer chunks than cores), the next chunk running while the driver packs
-    and writes (no core idles between chunks); one chunk per thread and one more in flight (memory
-    O(chunk))."""
+                   ) -> Iterator[tuple[tuple[slice, ...], np.ndarray] | None]:
+    """None once the first chunks are submitted, then results as they finish, on threads of this process.
+
+    Every chunk runs on every core (its bodies handed out block by block to the lanes of each thread), two
+    chunks at a time: the second fills the cores while the first one's lanes drain and while the driver
+    packs and writes, and the last chunk ends on every core, so no core idles between chunks or at the end
+    (one chunk per core left a core idle for up to a chunk's time at the end: 12 % more CPU seconds than
+    one run_batch of the same bodies on issue 15's 3000 points, against 5 % so). One chunk more is packed
+    and waiting: memory O(chunk).
+    """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    cores = default_workers()
-    threads = 1 if len(pending) >= cores else cores
-    slots = max(1, cores // threads)
+    threads = default_workers()
+    slots = 2 if len(pending) > 1 else 1
     pool = ThreadPoolExecutor(slots, thread_name_prefix="sweep")
     todo = iter(pending)
     running: dict[Any, tuple[slice, ...]] = {}
@@ -518,6 +522,7 @@ def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
     try:
         for _ in range(slots + 1):
             submit()
+        yield None   # started: the first chunks run (without the GIL) while the driver creates the store
         while running:
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in finished:
@@ -530,8 +535,8 @@ def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
 
 
 def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
-                  ) -> Iterator[tuple[tuple[slice, ...], np.ndarray]]:
-    """Results as they finish; at most a few tasks per worker thread in flight (driver memory O(chunk))."""
+                  ) -> Iterator[tuple[tuple[slice, ...], np.ndarray] | None]:
+    """None once the first tasks are submitted, then results as they finish; at most a few tasks per worker thread in flight (driver memory O(chunk))."""
     from dask.distributed import as_completed
 
     todo = iter(pending)
@@ -550,6 +555,7 @@ def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
     window = 2 * max(1, sum(client.nthreads().values())) + 2
     running = as_completed([f for f in (submit() for _ in range(window)) if f is not None])
     try:
+        yield None   # started: the workers import the core and load its kernels while the driver creates the store
         for fut in running:
             block = futures.pop(fut)
             rows = fut.result()
@@ -635,13 +641,20 @@ def _points(block: tuple[slice, ...]) -> int:
 
 
 def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], client: Any, progress: bool | None,
-                 on_block: Callable[[int], None] | None, done: dict[str, int]) -> None:
-    """Run and store the pending blocks; ``done`` counts what is stored (chunks, points)."""
-    bar = Progress(sum(_points(b) for b in pending), "points", progress)
+                 on_block: Callable[[int], None] | None, done: dict[str, int], prepare: Callable[[], None]) -> None:
+    """Run and store the pending blocks; ``done`` counts what is stored (chunks, points).
+
+    ``prepare()`` (creating the store, or repairing a resumed one) runs once the first chunks are submitted:
+    its single thread of zarr work overlaps their computation (kernels without the GIL, or on the workers,
+    which load the core meanwhile). Should it fail, the chunks in flight are dropped.
+    """
     results = _dask_results(spec, pending, client) if client is not None else _local_results(spec, pending)
-    writer = _BlockWriter(spec, out)
     try:
         with contextlib.closing(results):   # its futures cancelled here, while the client is open
+            next(results, None)
+            prepare()
+            writer = _BlockWriter(spec, out)
+            bar = Progress(sum(_points(b) for b in pending), "points", progress)
             for block, rows in results:
                 try:
                     with _sigint_deferred():
@@ -691,13 +704,16 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
         else:
             _check_store(spec, out)
             pending = _pending(spec, out)
-        with _executor(workers, scheduler, client) as client:
+        def prepare() -> None:
+            nonlocal repaired, removed
             if fresh:
                 create_store(spec, out)
             else:
                 repaired = _repair_coordinates(spec, out)
                 removed = remove_partial_writes(out)
-            _run_pending(spec, out, pending, client, progress, on_block, done)
+
+        with _executor(workers, scheduler, client) as client:
+            _run_pending(spec, out, pending, client, progress, on_block, done, prepare)
     except KeyboardInterrupt:   # also while the cluster starts or the store is created
         raise SweepInterrupted("interrupted (Ctrl-C)", out, done["chunks"], len(pending), done["points"]) from None
     import zarr
