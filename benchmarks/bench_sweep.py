@@ -20,8 +20,9 @@
 5. 10⁷ points of a random design at t_end 0.1 (child processes, so the figures are their own):
    the driver's peak RSS locally, and the driver's and each worker's on a 2-worker
    LocalCluster [≤ 500 MB each]; time per point.
-6. 10⁶ points at t_end 0.1: local vs a 2-worker Dask LocalCluster, alternated [within 10 %]: the
-   cluster started by run_sweep (its start included) and one already running; the fixed cost.
+6. 10⁶ points at t_end 0.1: local vs a 2-worker Dask LocalCluster, alternated [within 10 %]: a cluster
+   already running (run_sweep(client=...)), and `quasirigid-sim sweep --workers 2` against the local CLI
+   (whole processes, the cluster's start included); what the fixed cost is made of.
 
     .venv/bin/python benchmarks/bench_sweep.py [--quick] [--only 2,3,...]
 """
@@ -208,27 +209,32 @@ def bench_whole_process(n: int, reps: int, t_end: float = 300.0) -> None:
     spec = parse_spec(raw)
     bodies = spec.bodies(np.arange(spec.size))
     run_batch(bodies.subset(np.arange(16)), 2.0, spec.dt_out)
-    inproc, sweep, cli = [], [], []
+    inproc, sweep, cli = [], [], []   # (wall, CPU) seconds
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "spec.yaml"
         path.write_text(json.dumps(raw))
         for k in range(reps):
-            start = time.perf_counter()
+            wall, cpu = time.perf_counter(), time.process_time()
             run_batch(bodies, spec.t_end, spec.dt_out, spec.settings)
-            inproc.append(time.perf_counter() - start)
-            start = time.perf_counter()
+            inproc.append((time.perf_counter() - wall, time.process_time() - cpu))
+            wall, cpu = time.perf_counter(), time.process_time()
             run_sweep(parse_spec(raw), Path(tmp) / f"r{k}.zarr", progress=False)
-            sweep.append(time.perf_counter() - start)
-            cli.append(_wall([str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", f"{tmp}/s{k}.zarr",
-                              "--no-progress"]))
+            sweep.append((time.perf_counter() - wall, time.process_time() - cpu))
+            cli.append(_run([str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", f"{tmp}/s{k}.zarr",
+                             "--no-progress"]))
+    wall = {k: np.array([t[0] for t in v]) for k, v in (("batch", inproc), ("sweep", sweep), ("cli", cli))}
+    cpu = {k: np.array([t[1] for t in v]) for k, v in (("batch", inproc), ("sweep", sweep), ("cli", cli))}
     print(f"[3] whole process: {n} points (issue 15's box, random design), t_end {t_end:g}, {default_workers()} cores, "
-          f"chunk 256, {reps} alternated repetitions; load average {os.getloadavg()[0]:.1f}")
-    print(f"    run_batch in process   {n / np.median(inproc):7.0f} runs/s   ({_spread(inproc)} s)")
-    print(f"    run_sweep in process   {n / np.median(sweep):7.0f} runs/s   ({_spread(sweep)} s: chunks and writes)")
-    print(f"    quasirigid-sim sweep   {n / np.median(cli):7.0f} runs/s   ({_spread(cli)} s, start-up and writes "
-          "included)")
-    print(f"    run_sweep / run_batch  {_spread(list(np.array(inproc) / np.array(sweep)))}")
-    print(f"    sweep / run_batch      {_spread(list(np.array(inproc) / np.array(cli)))}   [≥ 0.9]")
+          f"chunk 256, {reps} alternated repetitions, wall and CPU (user + system) seconds; load average "
+          f"{os.getloadavg()[0]:.1f}")
+    for key, label, what in (("batch", "run_batch in process", ""), ("sweep", "run_sweep in process", ": chunks and writes"),
+                             ("cli", "quasirigid-sim sweep", ", start-up and writes included")):
+        print(f"    {label}   {n / np.median(wall[key]):7.0f} runs/s   ({_spread(list(wall[key]))} s{what}; CPU "
+              f"{_spread(list(cpu[key]))} s)")
+    print(f"    run_sweep / run_batch  {_spread(list(wall['batch'] / wall['sweep']))}   (CPU seconds "
+          f"{_spread(list(cpu['batch'] / cpu['sweep']))})")
+    print(f"    sweep / run_batch      {_spread(list(wall['batch'] / wall['cli']))}   [≥ 0.9]   (CPU seconds "
+          f"{_spread(list(cpu['batch'] / cpu['cli']))})")
 
 
 def bench_overhead(n: int, reps: int, chunk: int = 50_000) -> None:
@@ -305,44 +311,56 @@ def bench_memory(n: int, chunk: int = 50_000) -> None:
 
 
 def bench_dask(n: int, reps: int, chunk: int = 50_000) -> None:
-    """[6] local vs a 2-worker LocalCluster, alternated: started by run_sweep (``--workers 2``: its start
-    counts), and already running (``client=``: a long-lived cluster, as in the README's HPC example)."""
+    """[6] local vs a 2-worker LocalCluster, alternated: started by ``quasirigid-sim sweep --workers 2`` (whole
+    processes, against the local one: start-ups included), and already running (``run_sweep(client=...)`` in
+    this process against the local run_sweep here: a long-lived cluster, as in the README's HPC example)."""
     from dask.distributed import Client
 
     from quasirigid_sim.sweep.runner import local_cluster
 
-    spec = parse_spec(_design(n, 0.1, chunk))
-    local, started, running = [], [], []
+    raw = _design(n, 0.1, chunk)
+    spec = parse_spec(raw)
+    local, running, local_cli, started = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "spec.yaml"
+        path.write_text(json.dumps(raw))
 
         def sweep(name: str, **kw: object) -> float:
             seconds = run_sweep(spec, Path(tmp) / name, progress=False, **kw)["seconds"]
             shutil.rmtree(Path(tmp) / name)
             return seconds
 
+        def cli(name: str, *flags: str) -> float:
+            seconds = _wall([str(BIN / "quasirigid-sim"), "sweep", str(path), "--out", f"{tmp}/{name}",
+                             "--no-progress", *flags])
+            shutil.rmtree(Path(tmp) / name)
+            return seconds
+
         sweep("warm.zarr")   # this process's kernels loaded, as a running cluster's are after its first sweep
         start = time.perf_counter()
-        cluster = local_cluster(2)
+        cluster = local_cluster(2)   # (its workers also import this script's modules: spawn re-imports __main__)
         client = Client(cluster)
         cluster_start = time.perf_counter() - start
         try:
             first = sweep("first.zarr", client=client)   # the workers import the core and load its kernels
             for k in range(reps):
                 local.append(sweep(f"local{k}.zarr"))
-                started.append(sweep(f"dask{k}.zarr", workers=2))
                 running.append(sweep(f"running{k}.zarr", client=client))
+                local_cli.append(cli(f"cli{k}.zarr"))
+                started.append(cli(f"workers{k}.zarr", "--workers", "2"))
         finally:
             client.close()
             cluster.close()
     print(f"[6] {n:.0e} points, t_end 0.1, chunk {chunk}, {reps} alternated repetitions; load average "
           f"{os.getloadavg()[0]:.1f}")
-    print(f"    local {_spread(local)} s; 2-worker LocalCluster started by run_sweep {_spread(started)} s, "
-          f"already running {_spread(running)} s")
-    print(f"    started / local {_spread(list(np.array(started) / np.array(local)))}   [≤ 1.1]")
-    print(f"    running / local {_spread(list(np.array(running) / np.array(local)))}   [≤ 1.1]")
-    print(f"    fixed cost: the cluster's start {cluster_start:.2f} s (scheduler, 2 nannies spawning their workers); "
-          f"its first sweep {first:.2f} s, {first - np.median(running):.2f} s more than the next ones (the workers "
-          "import the core and load its kernels)")
+    print(f"    cluster already running: run_sweep local {_spread(local)} s, on the cluster {_spread(running)} s; "
+          f"cluster / local {_spread(list(np.array(running) / np.array(local)))}   [≤ 1.1]")
+    print(f"    quasirigid-sim sweep: local {_spread(local_cli)} s, --workers 2 {_spread(started)} s (the cluster's "
+          f"start included); --workers 2 / local {_spread(list(np.array(started) / np.array(local_cli)))}   [≤ 1.1]")
+    print(f"    fixed cost: --workers 2 takes {np.median(started) - np.median(local_cli):.2f} s more than local; "
+          f"starting a cluster here {cluster_start:.2f} s (scheduler, 2 nannies spawning their workers), its first "
+          f"sweep {first - np.median(running):.2f} s more than the next ones (the workers import the core and load "
+          "its kernels)")
 
 
 def main() -> None:

@@ -363,8 +363,32 @@ def _add_sweep(sub: Any) -> None:
     sweep.set_defaults(func=cmd_sweep)
 
 
+def read_entry_points_once() -> None:
+    """Make ``importlib.metadata.entry_points`` read the installed distributions once in this process.
+
+    numba (at its first kernel load), zarr and numcodecs (when imported) each scan every distribution's
+    entry points: 30-40 ms a scan with this venv's ~640 distributions, a tenth of a 1-point sweep. The
+    sweep command's process installs nothing meanwhile, so one scan serves the three.
+    """
+    import functools
+    import importlib.metadata as metadata
+
+    if getattr(metadata.entry_points, "read_once", False):
+        return
+    scan = functools.cache(metadata.entry_points)
+
+    def entry_points(**selection: Any) -> Any:
+        found = scan()
+        return found.select(**selection) if selection else found
+
+    entry_points.read_once = True   # type: ignore[attr-defined]
+    entry_points.__wrapped__ = scan.__wrapped__   # type: ignore[attr-defined]
+    metadata.entry_points = entry_points
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``quasirigid-sim sweep``."""
+    read_entry_points_once()
     from .core.batch import default_workers
     from .sweep import SweepInterrupted, SweepStopped, load_spec, run_sweep
 

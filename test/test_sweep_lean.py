@@ -114,6 +114,24 @@ def test_numba_compiles_blas_calls_after_its_scipy_probe_was_deferred():
     assert done.stdout.split() == ["True", "True"]
 
 
+def test_the_sweep_command_reads_the_entry_points_once_and_the_same_ones():
+    probe = ("import importlib.metadata as metadata, json\n"
+             "from quasirigid_sim.cli import read_entry_points_once\n"
+             "scans = []\nplain = metadata.distributions\n"
+             "metadata.distributions = lambda **kw: scans.append(1) or plain(**kw)\n"
+             "read_entry_points_once()\nread_entry_points_once()\n"
+             "groups = ('numba_extensions', 'numcodecs.codecs', 'zarr.codecs', 'console_scripts')\n"
+             "got = [sorted(e.name for e in metadata.entry_points(group=g)) for g in groups]\n"
+             "everything = sorted(metadata.entry_points().groups)\n"
+             "memo_scans = len(scans)\n"
+             "want = [sorted(e.name for e in metadata.entry_points.__wrapped__(group=g)) for g in groups]\n"
+             "print(json.dumps([memo_scans, got, want, everything == sorted(metadata.entry_points.__wrapped__().groups)]))\n")
+    scans, got, want, same_groups = json.loads(subprocess.run([sys.executable, "-c", probe], capture_output=True,
+                                                              text=True, check=True).stdout)
+    assert scans == 1   # one scan for the memo's five calls (the comparison then scans per call)
+    assert got == want and "quasirigid-sim" in got[3] and same_groups
+
+
 def test_the_template_is_metadata_and_coordinates_only(tmp_path):
     spec = parse_spec({"base": {"t_end": 0.1}, "chunk": 1000,
                        "samples": {"n": 300_000, "seed": 1, "design": "random", "ranges": {"d": [0, 0.4]}}})
