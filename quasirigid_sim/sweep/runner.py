@@ -501,9 +501,8 @@ def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
     Every chunk runs on every core (its bodies handed out block by block to the lanes of each thread), two
     chunks at a time: the second fills the cores while the first one's lanes drain and while the driver
     packs and writes, and the last chunk ends on every core, so no core idles between chunks or at the end
-    (one chunk per core left a core idle for up to a chunk's time at the end: 12 % more CPU seconds than
-    one run_batch of the same bodies on issue 15's 3000 points, against 5 % so). One chunk more is packed
-    and waiting: memory O(chunk).
+    (one chunk per core left a core idle for up to a chunk's time at the end). One chunk more is packed and
+    waiting: memory O(chunk).
     """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
@@ -536,7 +535,8 @@ def _local_results(spec: SweepSpec, pending: list[tuple[slice, ...]]
 
 def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
                   ) -> Iterator[tuple[tuple[slice, ...], np.ndarray] | None]:
-    """None once the first tasks are submitted, then results as they finish; at most a few tasks per worker thread in flight (driver memory O(chunk))."""
+    """None once the first tasks are submitted, then results as they finish; at most a few tasks per worker
+    thread in flight (driver memory O(chunk))."""
     from dask.distributed import as_completed
 
     todo = iter(pending)
@@ -704,6 +704,7 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
         else:
             _check_store(spec, out)
             pending = _pending(spec, out)
+
         def prepare() -> None:
             nonlocal repaired, removed
             if fresh:
