@@ -47,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core import config as numba_config
 
-from ._compiled import kernel
+from ._compiled import _decorator, kernel
 from .dop853 import (
     MAX_STEPS,
     N_DENSE,
@@ -70,7 +70,17 @@ from .dop853 import (
 from .equations import apply_moment_bound, rhs_lanes
 from .layout import N_OBSERVER, N_PARAMS, N_STATE, SHAPE_RATE_0
 from .parameters import ParameterError
-from .summary import G_RELAXED_ANGLE, angular_momentum_norm, finish, init_observer, observe, relaxed_cosine
+from .summary import (
+    G_RELAXED_ANGLE,
+    N_TERMS,
+    angular_momentum_norm,
+    finish,
+    init_observer,
+    observe,
+    observe_geometry,
+    relaxed_cosine,
+    sample_geometry,
+)
 
 #: most lanes a workspace may have
 MAX_LANES = 64
@@ -84,9 +94,10 @@ ROUNDS = 4
 #: the time goes, benchmarks/bench_sweep.py; its rows hold no summary)
 BATCH, SINGLE, BATCH_UNOBSERVED = (), (0,), (0, 0)
 
-# rows (of S numbers) of the aux scratch: |q| of y_new, initial_steps' two, a lane's sample fractions and times
-AUX_QN, AUX_INITIAL, AUX_X, AUX_T = 0, 1, 3, 4
-AUX_ROWS = 5
+# rows (of S numbers) of the aux scratch: |q| of y_new, initial_steps' two, a lane's sample fractions and times,
+# the observer's terms of a round's samples (summary.sample_geometry)
+AUX_QN, AUX_INITIAL, AUX_X, AUX_T, AUX_TERMS = 0, 1, 3, 4, 5
+AUX_ROWS = AUX_TERMS + N_TERMS
 #: counters of a workspace (ints after the lane rows): bodies finished, attempts, dense outputs, sample rounds,
 #: calls of dense_eval_points
 STAT_FINISHED, STAT_ATTEMPTS, STAT_DENSE, STAT_ROUNDS, STAT_POINTS = range(5)
@@ -181,21 +192,39 @@ def lane_views(tag, floats, ints):  # pragma: no cover - compiled
 # path therefore take a few arrays (the vector kernels, the observer rounds) or are written
 # in the loop; the LaneWork's views are unpacked once per call.
 
-@kernel
-def _observe_round(tag, o, ts, states, p, s_norm, g, due, cos_relaxed):  # pragma: no cover - compiled
-    """summary.observe of the sample in slot l of ``states`` for every lane l with due[l] (one per lane)."""
+#: a kernel compiled without numba's reference counting (NRT), for the observer's rounds: they allocate
+#: nothing, and with NRT every array argument of a helper inlined at IR level is increfed and decrefed
+#: (atomic operations) on every sample: 8 per sample in the rounds, and the increfs inside the lane loop
+#: kept it from being vectorized (issue 15's set: the observer took 0.53 ms per body, 0.16 without)
+uncounted_kernel = _decorator(_nrt=False)
+
+
+@uncounted_kernel
+def _observe_round(tag, L, o, ts, states, p, s_norm, g, due, cos_relaxed, terms):  # pragma: no cover - compiled
+    """summary.observe of the sample in slot l of ``states`` for every lane l with due[l] (one per lane).
+
+    Vector: every lane's summary.sample_geometry into the rows of ``terms`` (lanes not due compute numbers
+    nobody reads); then, per due lane, the bookkeeping (summary.observe_geometry: it branches).
+    """
     S = len(tag)
+    for lane in range(L):
+        sample_geometry(terms, states, lane, p, lane, S, s_norm[lane])
     for lane in range(S):
         if due[lane]:
-            observe(o, S, lane, ts[lane], states, lane, p, s_norm[lane], g, cos_relaxed)
+            observe_geometry(o, S, lane, ts[lane], terms, states, lane, p, s_norm[lane], g, cos_relaxed)
 
 
-@kernel
-def _observe_points(tag, o, lane, ts, n, states, p, s_norm, g, cos_relaxed):  # pragma: no cover - compiled
-    """summary.observe of lane ``lane``'s samples in slots j < n of ``states`` at times ts[j], in order."""
+@uncounted_kernel
+def _observe_points(tag, o, lane, ts, n, states, p, s_norm, g, cos_relaxed, terms):  # pragma: no cover - compiled
+    """summary.observe of lane ``lane``'s samples in slots j < n of ``states`` at times ts[j], in order.
+
+    Vector over the samples (summary.sample_geometry), then the bookkeeping sample by sample.
+    """
     S = len(tag)
     for j in range(n):
-        observe(o, S, lane, ts[j], states, j, p, s_norm, g, cos_relaxed)
+        sample_geometry(terms, states, j, p, lane, S, s_norm)
+    for j in range(n):
+        observe_geometry(o, S, lane, ts[j], terms, states, j, p, s_norm, g, cos_relaxed)
 
 
 @kernel
@@ -274,6 +303,7 @@ def _drive(w, y0, P, rtol, atol, queue, t_end, times, g, max_steps, out, drain, 
     initial = w.aux[AUX_INITIAL * S:(AUX_INITIAL + 2) * S]
     xs = w.aux[AUX_X * S:(AUX_X + 1) * S]
     tj = w.aux[AUX_T * S:(AUX_T + 1) * S]
+    terms = w.aux[AUX_TERMS * S:(AUX_TERMS + N_TERMS) * S]
     cos_relaxed = 0.0
     if batch:
         cos_relaxed = relaxed_cosine(g[G_RELAXED_ANGLE])
@@ -414,7 +444,7 @@ def _drive(w, y0, P, rtol, atol, queue, t_end, times, g, max_steps, out, drain, 
                 stats[STAT_ROUNDS] += 1
                 dense_eval(tag, L, F, y, xm, sample, ncomp)
                 if observed:
-                    _observe_round(tag, o, ts, sample, p, s_norm, g, due, cos_relaxed)
+                    _observe_round(tag, L, o, ts, sample, p, s_norm, g, due, cos_relaxed, terms)
                 for lane in range(S):
                     if due[lane]:
                         i = i_sample[lane]
@@ -434,7 +464,7 @@ def _drive(w, y0, P, rtol, atol, queue, t_end, times, g, max_steps, out, drain, 
                     stats[STAT_POINTS] += 1
                     dense_eval_points(tag, F, y, lane, xs, n, sample, ncomp)
                     if observed:
-                        _observe_points(tag, o, lane, tj, n, sample, p, s_norm[lane], g, cos_relaxed)
+                        _observe_points(tag, o, lane, tj, n, sample, p, s_norm[lane], g, cos_relaxed, terms)
                     elif not batch:
                         for j in range(n):
                             for k in range(N_STATE):

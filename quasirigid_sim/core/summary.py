@@ -241,25 +241,24 @@ def alignment(y, j, p, lane, S, s_norm):  # pragma: no cover - compiled
     return n0 / s_norm, n1 / s_norm, n2 / s_norm, i0, i1, i2
 
 
-@kernel
+@inline_kernel
 def polhode(n0, n1, n2, i0, i1, i2):  # pragma: no cover - compiled
     """(precession amplitude a about e₁, amplitude of e₂·Ŝ, about_major) of the osculating polhode.
 
     The rigid-body polhode through unit angular momentum n with principal inertia I:
     circling e₁ when 2K_rot/S² < 1/I₂, else circling e₃. NaNs when the axes are not in
-    the order I₁ > I₂ > I₃ (a soft body can reorder them).
+    the order I₁ > I₂ > I₃ (a soft body can reorder them). Branch-free (both circles are
+    computed and one is selected), so a loop over the lanes' samples is vectorized.
     """
     u0, u1, u2 = 1.0 / i0, 1.0 / i1, 1.0 / i2
-    if not (u0 < u1 < u2):
-        return np.nan, np.nan, False
+    ordered = (u0 < u1) & (u1 < u2)
     lam = u0 * n0 ** 2 + u1 * n1 ** 2 + u2 * n2 ** 2
     excess = max((u1 - u0) * n1 ** 2 + (u2 - u0) * n2 ** 2, 0.0)
     about_major = lam <= u1
-    if about_major:
-        e2_amplitude = np.sqrt(min(excess / (u1 - u0), 1.0))
-        return e2_amplitude, e2_amplitude, True
-    e2_amplitude = np.sqrt(min(max(u2 - lam, 0.0) / (u2 - u1), 1.0))
-    return np.nan, e2_amplitude, False
+    major = np.sqrt(min(excess / (u1 - u0), 1.0))
+    minor = np.sqrt(min(max(u2 - lam, 0.0) / (u2 - u1), 1.0))
+    major_circle = ordered & about_major
+    return (major if major_circle else np.nan), ((major if about_major else minor) if ordered else np.nan), major_circle
 
 
 @kernel
@@ -330,12 +329,11 @@ def _observe_relaxation(o, S, lane, t, below, hold):  # pragma: no cover - compi
 
 
 @inline_kernel
-def _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pragma: no cover - compiled
-    """The tail-rate theory's window sums at a sample the fit took (τ = t − t0; docs/physics.md,
-    "Tail rate of a lightly damped shape"): a, b, the pumping q = κ̇ cos 2φ and the damping ratio r.
-
-    They restart with the fit (its first sample) and freeze with it. About 40 flops, 7
-    divisions, no transcendental.
+def theory_terms(y, j, p, lane, S, s_norm, n1, n2, i0, i1, i2):  # pragma: no cover - compiled
+    """(a, b, q, r) of a sample for the tail-rate theory's window sums (docs/physics.md, "Tail rate of a
+    lightly damped shape"): the inverse-inertia differences a, b, the pumping q = κ̇ cos 2φ and the damping
+    ratio r, from slot j of y (e₂·Ŝ, e₃·Ŝ = n1, n2, inertia i0, i1, i2). About 40 flops, 7 divisions, no
+    transcendental, no branch.
     """
     u0, u1, u2 = 1.0 / i0, 1.0 / i1, 1.0 / i2
     a, b = u1 - u0, u2 - u0
@@ -352,6 +350,15 @@ def _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pr
     s2 = s_norm * s_norm
     half_trace = 0.5 * s2 * (a * d3 + b * d2)
     r = half_trace * half_trace / (s2 * a * b * (1.0 + d2 * d3 * s2))
+    return a, b, q, r
+
+
+@inline_kernel
+def _observe_theory(o, S, lane, tau, n1, n2, a, b, q, r):  # pragma: no cover - compiled
+    """The tail-rate theory's window sums at a sample the fit took (τ = t − t0), from its theory_terms.
+
+    They restart with the fit (its first sample) and freeze with it.
+    """
     if o[O_N * S + lane] == 1.0:   # the fit's first sample
         o[O_TH_N2 * S + lane] = n1
         o[O_TH_N3 * S + lane] = n2
@@ -377,13 +384,13 @@ def _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pr
 
 
 @inline_kernel
-def _observe_tail(o, S, lane, t, amplitude, g, y, j, p, s_norm, n1, n2, i0, i1, i2):  # pragma: no cover
+def _observe_tail(o, S, lane, t, amplitude, g):  # pragma: no cover - compiled
     """Tail fit: running least-squares sums of ln(amplitude) against t inside [fit_min, fit_max].
 
-    A sample the fit takes also goes to the tail-rate theory's sums (_observe_theory: the sample's state
-    y[·, j], its e₂·Ŝ, e₃·Ŝ = n1, n2 and inertia i0, i1, i2), in the same branch.
+    Returns τ = t − t0 if the fit took the sample (its theory sums are due: _observe_theory), else −1.
     """
     fit = o[O_FIT * S + lane]
+    tau = -1.0
     if not amplitude <= g[G_FIT_MAX]:          # above the window, or NaN: (re)start later
         o[O_FIT * S + lane] = FIT_IDLE
         o[O_N * S + lane] = 0.0
@@ -405,9 +412,53 @@ def _observe_tail(o, S, lane, t, amplitude, g, y, j, p, s_norm, n1, n2, i0, i1, 
             o[O_STX * S + lane] += tau * xl
             o[O_X_LAST * S + lane] = xl
             o[O_FIT * S + lane] = FIT_RUNNING
-            _observe_theory(o, S, lane, tau, y, j, p, s_norm, n1, n2, i0, i1, i2)
     elif fit == FIT_RUNNING:
         o[O_FIT * S + lane] = FIT_FROZEN           # at the round-off floor: keep what was fitted
+    return tau
+
+
+#: rows of the flat scratch (S numbers each) that sample_geometry writes and observe_geometry reads
+N_TERMS = 7
+
+
+@inline_kernel
+def sample_geometry(terms, y, j, p, lane, S, s_norm):  # pragma: no cover - compiled
+    """The arithmetic every sample needs, branch-free, into slot j of the N_TERMS rows of ``terms``:
+    min(|e₁·Ŝ|, 1), e₂·Ŝ, e₃·Ŝ, the precession amplitude and I₁, I₂, I₃ of slot j of y (parameters of
+    ``lane``).
+
+    The lane batch computes these for a round of samples in one vector loop, then feeds each to
+    observe_geometry (scalar: it branches): the same numbers as observe's, so the same state.
+    """
+    n0, n1, n2, i0, i1, i2 = alignment(y, j, p, lane, S, s_norm)
+    amplitude, _, _ = polhode(n0, n1, n2, i0, i1, i2)
+    terms[j] = min(abs(n0), 1.0)
+    terms[S + j] = n1
+    terms[2 * S + j] = n2
+    terms[3 * S + j] = amplitude
+    terms[4 * S + j] = i0
+    terms[5 * S + j] = i1
+    terms[6 * S + j] = i2
+
+
+@inline_kernel
+def _observe_sample(o, S, lane, t, c, n1, n2, amplitude, i0, i1, i2, y, j, p, s_norm, g,
+                    cos_relaxed):  # pragma: no cover - compiled
+    """Flips, relaxation, the tail fit and (where the fit takes the sample) the theory's sums of one
+    sample, from its geometry (c = min(|e₁·Ŝ|, 1)) and its state (slot j of y)."""
+    _observe_flip(o, S, lane, t, n1, g[G_FLIP])
+    _observe_relaxation(o, S, lane, t, below_relaxed_angle(c, cos_relaxed, g[G_RELAXED_ANGLE]), g[G_HOLD])
+    tau = _observe_tail(o, S, lane, t, amplitude, g)
+    if tau >= 0.0:
+        a, b, q, r = theory_terms(y, j, p, lane, S, s_norm, n1, n2, i0, i1, i2)
+        _observe_theory(o, S, lane, tau, n1, n2, a, b, q, r)
+
+
+@inline_kernel
+def observe_geometry(o, S, lane, t, terms, y, j, p, s_norm, g, cos_relaxed):  # pragma: no cover - compiled
+    """observe of the sample in slot j of y whose sample_geometry is in slot j of ``terms``."""
+    _observe_sample(o, S, lane, t, terms[j], terms[S + j], terms[2 * S + j], terms[3 * S + j], terms[4 * S + j],
+                    terms[5 * S + j], terms[6 * S + j], y, j, p, s_norm, g, cos_relaxed)
 
 
 @inline_kernel
@@ -418,11 +469,9 @@ def observe(o, S, lane, t, y, j, p, s_norm, g, cos_relaxed):  # pragma: no cover
     run, not per sample. One run: S = 1, j = lane = 0.
     """
     n0, n1, n2, i0, i1, i2 = alignment(y, j, p, lane, S, s_norm)
-    _observe_flip(o, S, lane, t, n1, g[G_FLIP])
-    _observe_relaxation(o, S, lane, t, below_relaxed_angle(min(abs(n0), 1.0), cos_relaxed, g[G_RELAXED_ANGLE]),
-                        g[G_HOLD])
     amplitude, _, _ = polhode(n0, n1, n2, i0, i1, i2)
-    _observe_tail(o, S, lane, t, amplitude, g, y, j, p, s_norm, n1, n2, i0, i1, i2)
+    _observe_sample(o, S, lane, t, min(abs(n0), 1.0), n1, n2, amplitude, i0, i1, i2, y, j, p, s_norm, g,
+                    cos_relaxed)
 
 
 @kernel
