@@ -5,11 +5,12 @@
 numba's ``kernel.inspect_asm(signature)`` gives the machine code of a compiled
 specialisation, but code loaded from numba's disk cache cannot be inspected: the
 script re-runs itself with an empty, temporary NUMBA_CACHE_DIR and compiles the
-DOP853 lane kernels (core/dop853.py, rhs_lanes) for LANES lanes. Per kernel it
-counts the packed (…pd) arithmetic per register width (xmm: 2 doubles, ymm: 4,
-zmm: 8) against the scalar (…sd) forms, and fails (exit 1) unless every hot
-kernel has packed multiplies and adds on ymm or zmm (and the rhs packed divisions
-and square roots), or if any FMA (vfmadd…) was contracted: bit identity with the
+DOP853 lane kernels (core/dop853.py, rhs_lanes) and the observer's rounds
+(core/lanes.py) for LANES lanes. Per kernel it counts the packed (…pd) arithmetic
+per register width (xmm: 2 doubles, ymm: 4, zmm: 8) against the scalar (…sd)
+forms, and fails (exit 1) unless every hot kernel has packed multiplies and adds
+on ymm or zmm (the rhs and the observer's also packed divisions and square
+roots), or if any FMA (vfmadd…) was contracted: bit identity with the
 scalar algorithm needs a·b + c rounded twice. The …sd that remain are the scalar
 remainder loops and the per-lane parts.
 
@@ -35,6 +36,9 @@ HOT = {
     "dense_eval": ("vmulpd", "vaddpd"),
     "dense_eval_points": ("vmulpd", "vaddpd"),
     "accept": ("vdivpd",),
+    # the observer's per-sample arithmetic (summary.sample_geometry) over a round's lanes / a lane's samples
+    "_observe_round": ("vmulpd", "vdivpd", "vsqrtpd"),
+    "_observe_points": ("vmulpd", "vdivpd", "vsqrtpd"),
 }
 
 
@@ -60,8 +64,10 @@ def compile_kernels(lanes: int) -> dict:
 
     from quasirigid_sim import SimParameters
     from quasirigid_sim.core import dop853
+    from quasirigid_sim.core import lanes as lane_kernels
     from quasirigid_sim.core.equations import initial_state, pack_parameters, rhs_lanes
-    from quasirigid_sim.core.lanes import N_OBSERVED, Lanes
+    from quasirigid_sim.core.lanes import AUX_TERMS, N_OBSERVED, Lanes
+    from quasirigid_sim.core.summary import N_TERMS, DetectorSettings
 
     w = Lanes(lanes).work
     S, L = lanes, lanes
@@ -80,7 +86,13 @@ def compile_kernels(lanes: int) -> dict:
     dop853.dense_eval(w.tag, L, w.F, w.y, w.xm, w.sample, N_OBSERVED)
     dop853.dense_eval_points(w.tag, w.F, w.y, 0, np.linspace(0.0, 1.0, S), S, w.sample, N_OBSERVED)
     dop853.accept(w.tag, L, w.y, w.y_new, w.K, w.accepted, w.aux[:S])
-    return {name: (rhs_lanes if name == "rhs_lanes" else getattr(dop853, name)) for name in HOT}
+    g, terms = DetectorSettings().as_array(), w.aux[AUX_TERMS * S:(AUX_TERMS + N_TERMS) * S]
+    w.due[:] = 1
+    lane_kernels._observe_round(w.tag, L, w.o, w.ts, w.sample, w.p, w.s_norm, g, w.due, 0.5, terms)
+    lane_kernels._observe_points(w.tag, w.o, 0, w.ts, S, w.sample, w.p, 1.0, g, 0.5, terms)
+    homes = {"rhs_lanes": rhs_lanes, "_observe_round": lane_kernels._observe_round,
+             "_observe_points": lane_kernels._observe_points}
+    return {name: homes.get(name) or getattr(dop853, name) for name in HOT}
 
 
 def main() -> int:

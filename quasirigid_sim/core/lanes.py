@@ -190,7 +190,8 @@ def lane_views(tag, floats, ints):  # pragma: no cover - compiled
 # to a helper is 38 of them, ~80 atomic operations per call), and a helper inlined at
 # numba-IR level does the same through its argument assignments. Helpers of the per-attempt
 # path therefore take a few arrays (the vector kernels, the observer rounds) or are written
-# in the loop; the LaneWork's views are unpacked once per call.
+# in the loop; the LaneWork's views are unpacked once per call. The observer's rounds are
+# compiled without reference counting (uncounted_kernel): they are called per sample round.
 
 #: a kernel compiled without numba's reference counting (NRT), for the observer's rounds: they allocate
 #: nothing, and with NRT every array argument of a helper inlined at IR level is increfed and decrefed

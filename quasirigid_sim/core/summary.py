@@ -9,7 +9,11 @@ sample into one summary row (:data:`.layout.SUMMARY`). The batch (:mod:`.batch`)
 both use these two functions, so a sweep point and a single run are
 summarised by the same code. The batch keeps its bodies' observer states in
 flat lane arrays (field F of lane ``lane`` at ``o[F·S + lane]``, :mod:`.lanes`);
-one run is the case S = 1, lane 0.
+one run is the case S = 1, lane 0. The lane batch splits a sample in two: its
+arithmetic (:func:`sample_geometry`: alignment, inertia, the polhode's amplitude;
+branch-free) runs as one vector loop over a round's lanes, its bookkeeping
+(:func:`observe_geometry`: the detectors, the fit's ln, the theory's sums) per
+lane; :func:`observe` is the two in one, the same operations in the same order.
 
 **Tail relaxation rate.** The osculating precession amplitude is
 a = √(ε / (1/I₂ − 1/I₁)) with ε = Σ_α (1/I_α − 1/I₁) (e_α·Ŝ)²: the sine of
