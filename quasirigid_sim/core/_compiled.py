@@ -126,6 +126,13 @@ kernel = _decorator()
 #: the same, inlined into its callers at numba-IR level (small helpers of the step loop)
 inline_kernel = _decorator(inline="always")
 
+#: a kernel compiled without numba's reference counting (NRT), for the observer's rounds (core/lanes.py):
+#: they allocate nothing, and with NRT every array argument of a helper inlined at IR level is increfed
+#: and decrefed (atomic operations) on every sample: 8 per sample in the rounds, and the increfs inside
+#: the lane loop kept it from being vectorized (issue 15's set: the observer took 0.53 ms per body, 0.16
+#: without)
+uncounted_kernel = _decorator(_nrt=False)
+
 
 def default_workers() -> int:
     """Cores this process may run on (the kernels' threads)."""

@@ -47,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 from numba.core import config as numba_config
 
-from ._compiled import _decorator, kernel
+from ._compiled import kernel, uncounted_kernel
 from .dop853 import (
     MAX_STEPS,
     N_DENSE,
@@ -192,12 +192,6 @@ def lane_views(tag, floats, ints):  # pragma: no cover - compiled
 # path therefore take a few arrays (the vector kernels, the observer rounds) or are written
 # in the loop; the LaneWork's views are unpacked once per call. The observer's rounds are
 # compiled without reference counting (uncounted_kernel): they are called per sample round.
-
-#: a kernel compiled without numba's reference counting (NRT), for the observer's rounds: they allocate
-#: nothing, and with NRT every array argument of a helper inlined at IR level is increfed and decrefed
-#: (atomic operations) on every sample: 8 per sample in the rounds, and the increfs inside the lane loop
-#: kept it from being vectorized (issue 15's set: the observer took 0.53 ms per body, 0.16 without)
-uncounted_kernel = _decorator(_nrt=False)
 
 
 @uncounted_kernel
