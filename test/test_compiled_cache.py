@@ -58,3 +58,23 @@ def test_reordering_the_summary_table_recompiles_the_kernels_that_use_it(tmp_pat
     assert second["K_rot"][0] == second["K_rot"][1], "the summary kernel wrote K_rot at its old offset"
     assert second["K_dil"][0] == second["K_dil"][1]
     assert second["K_rot"][1] != second["K_dil"][1]   # the swap is visible if it goes wrong
+
+
+def test_a_deferred_import_is_refused_in_its_own_thread_only():
+    # the finder is on sys.meta_path, which every thread shares: another thread importing the deferred
+    # module meanwhile (a Dask worker's task, a threaded program) used to get ModuleNotFoundError
+    import sys
+    import threading
+
+    from quasirigid_sim.core._compiled import _deferring
+
+    name = "wave"
+    sys.modules.pop(name, None)
+    other: list[object] = []
+    with _deferring({name}):
+        with pytest.raises(ModuleNotFoundError, match="imported when it is used"):
+            __import__(name)
+        thread = threading.Thread(target=lambda: other.append(__import__(name)))
+        thread.start()
+        thread.join()
+    assert other and other[0].__name__ == name

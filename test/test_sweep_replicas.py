@@ -215,6 +215,13 @@ def test_a_store_of_many_points_needs_at(tmp_path, capsys):
                           "replicas": 2, "chunk": 18}), out, progress=False)
     assert main(["sweep-plot", str(out), "--distribution", "relaxation_time", "--out", str(tmp_path / "h.png")]) == 2
     assert "the store has 9" in capsys.readouterr().err
+    for flag in ("verdict", "completed"):
+        assert main(["sweep-plot", str(out), "--distribution", flag, "--at", "gamma=0.1", "--out",
+                     str(tmp_path / "h.png")]) == 2
+        assert "'distribution'" in (err := capsys.readouterr().err) and "not a flag" in err, err
+    assert main(["sweep-plot", str(out), "--x", "gamma", "--y", "gamma", "--out", str(tmp_path / "h.png")]) == 2
+    err = capsys.readouterr().err
+    assert "two grid dimensions for the maps (this one has gamma; --distribution" in err, err
 
 
 def test_median_interval_covers_the_median_at_its_level():
@@ -309,3 +316,52 @@ def test_a_local_cluster_gives_the_same_replicas(tmp_path):
     assert main(["sweep", str(spec), "--out", str(local), "--no-progress"]) == 0
     assert main(["sweep", str(spec), "--out", str(dask), "--workers", "2", "--no-progress"]) == 0
     assert _open(dask).identical(_open(local)) and _open(local).sizes["replica"] == 3
+
+
+def test_an_unwritable_out_is_refused_before_any_chunk_runs(tmp_path, monkeypatch):
+    # the store is created once the first chunks are submitted: its path is checked before, or a costly
+    # first chunk was computed (on every core) before the refusal
+    import os
+    from pathlib import Path
+
+    from quasirigid_sim.core.parameters import ParameterError
+    from quasirigid_sim.sweep import runner
+
+    calls = []
+    real = runner.run_bodies
+    monkeypatch.setattr(runner, "run_bodies", lambda *a, **k: calls.append(1) or real(*a, **k))
+    # /proc takes no directory, even from root (these tests may run as root: a chmod would not stop it)
+    for out in (Path("/proc") / f"quasirigid-{os.getpid()}.zarr", tmp_path / "missing" / "x.zarr"):
+        with pytest.raises(ParameterError, match="'out'.*a path where the store can be written"):
+            run_sweep(parse_spec(GRID), out, progress=False)
+    assert calls == []
+
+
+def test_a_ctrl_c_while_the_template_is_written_leaves_no_hidden_sibling(tmp_path):
+    import os
+    import signal
+    import threading
+
+    from quasirigid_sim.sweep import SweepInterrupted
+
+    spec = parse_spec({"base": {"preset": "case_e", "t_end": 0.1}, "chunk": 100_000,
+                       "samples": {"n": 1_000_000, "seed": 2, "design": "random", "ranges": {"gamma": [0.1, 0.3]}}})
+    out = tmp_path / "big.zarr"
+    seen = threading.Event()
+
+    def interrupt_when_creating() -> None:
+        while not seen.is_set():
+            if list(tmp_path.glob(".big.zarr.*.creating")):
+                seen.set()
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+
+    watcher = threading.Thread(target=interrupt_when_creating, daemon=True)
+    watcher.start()
+    with pytest.raises(SweepInterrupted):
+        run_sweep(spec, out, progress=False)
+    seen.set()
+    assert list(tmp_path.glob(".big.zarr.*")) == []                  # no half-written template beside it
+    assert (out / ".zmetadata").exists()                              # the template was finished, then the stop
+    run_sweep(spec, out, resume=True, progress=False)
+    assert int(_open(out)["completed"].sum()) == 1_000_000

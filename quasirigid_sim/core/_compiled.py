@@ -16,19 +16,22 @@ import importlib.abc
 import importlib.util
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 
 class _Deferred(importlib.abc.MetaPathFinder):
-    """Refuses to import ``names`` (ModuleNotFoundError) while it is on ``sys.meta_path``."""
+    """Refuses to import ``names`` (ModuleNotFoundError) in the thread that installed it, while it is on
+    ``sys.meta_path`` (which every thread shares: another thread's import goes on as usual)."""
 
     def __init__(self, names: set[str]) -> None:
         self.names = names
+        self.thread = threading.get_ident()
 
     def find_spec(self, name: str, path: Any, target: Any = None) -> None:
-        if name in self.names:
+        if name in self.names and threading.get_ident() == self.thread:
             raise ModuleNotFoundError(f"{name} is imported when it is used", name=name)
         return None
 

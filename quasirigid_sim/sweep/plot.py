@@ -96,6 +96,10 @@ def open_sweep(store: Path, x: str, y: str) -> tuple[Any, SweepSpec]:
     ds = open_store(store)
     spec = stored_spec(ds, store)
     grid = [d for d in ds.dims if d not in ("axis", "replica")]
+    if len(grid) < 2:
+        raise ParameterError("store", str(store), "a sweep with two grid dimensions for the maps (this one has "
+                             + ", ".join(grid) + ("; --distribution VAR draws its replicas)" if "replica" in ds.dims
+                                                  else ")"))
     for name, key in ((x, "x"), (y, "y")):
         if name not in grid:
             raise SpecError(key, "a grid dimension of the sweep: " + ", ".join(grid), name)
@@ -537,6 +541,10 @@ def plot_distributions(store: Path, var: str, at: list[str], out: Path, overwrit
         raise ParameterError("store", str(store), "a sweep with replicas for --distribution (a 'replica' "
                              "dimension: 'replicas: N' in its spec)")
     check_variable(ds, var, "distribution")
+    if var == "completed" or "flag_values" in ds[var].attrs:
+        allowed = [n for n in scalar_variables(ds) if n != "completed" and "flag_values" not in ds[n].attrs]
+        raise ParameterError("distribution", var, "a variable with values to histogram, not a flag (draw the "
+                             "verdicts on the maps): " + ", ".join(allowed))
     points = select_points(ds, chosen)
     fig = draw_distributions(ds, var, points)
     try:

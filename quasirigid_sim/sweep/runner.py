@@ -50,6 +50,7 @@ import os
 import re
 import shutil
 import signal
+import tempfile
 import threading
 import time
 import uuid
@@ -92,6 +93,9 @@ class SweepStopped(Exception):
     def __init__(self, cause: str, out: Path, chunks_done: int, chunks: int, points_done: int) -> None:
         self.cause, self.out, self.chunks_done, self.chunks, self.points_done = (
             cause, out, chunks_done, chunks, points_done)
+        if chunks_done == 0 and not Path(out).exists():
+            super().__init__(f"sweep stopped: {cause}; nothing was stored ({out} was not created yet)")
+            return
         super().__init__(f"sweep stopped: {cause}; {chunks_done} of {chunks} chunks run now "
                          f"({points_done} points) are stored in {out}: run again with --resume to "
                          "continue, which ends with the store an uninterrupted run writes")
@@ -281,6 +285,14 @@ def _remove_abandoned_creations(out: Path) -> None:
         finally:
             os.close(fd)
         shutil.rmtree(path, ignore_errors=True)
+
+
+def _check_writable(out: Path) -> None:
+    """ParameterError naming 'out' unless a directory can be made beside ``out`` (made and removed)."""
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".probe", dir=out.parent))
+    except OSError as err:
+        raise ParameterError("out", str(out), f"a path where the store can be written ({err.strerror})") from None
 
 
 def create_store(spec: SweepSpec, out: Path) -> None:
@@ -608,8 +620,10 @@ def local_cluster(workers: int) -> Any:
 
     The workers ignore SIGINT (started while it is ignored; exec keeps that): a Ctrl-C at the terminal
     reaches the whole process group, and the driver alone decides how they stop. Meanwhile SIGINT is
-    also blocked here (Linux keeps a blocked signal pending even while it is ignored), so a Ctrl-C during
-    the start takes effect right after it.
+    also blocked in this thread (Linux keeps a signal blocked there pending even while it is ignored), but
+    the kernel may hand a process-directed SIGINT to one of the threads the start creates, which do not
+    block it, and there it is ignored: a Ctrl-C during the start (about a second) can be lost (the README
+    says so: press it again).
     """
     from dask.distributed import LocalCluster
 
@@ -681,8 +695,9 @@ def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], c
 
     ``prepare()`` (creating the store, or repairing a resumed one) runs once the first chunks are submitted:
     its single thread of zarr work overlaps their computation (kernels without the GIL, or on the workers,
-    which load the core meanwhile). Should it fail, the chunks in flight are dropped. ``finishing`` is
-    armed by the last block's write.
+    which load the core meanwhile; run_sweep has checked the path can be written first). Should it fail
+    (a full disk), the chunks in flight are dropped once they end. ``finishing`` is armed by the last
+    block's write.
     """
     results = _dask_results(spec, pending, client) if client is not None else _local_results(spec, pending)
     try:
@@ -742,13 +757,17 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
             _check_store(spec, out)
             pending = _pending(spec, out)
 
+        if fresh:
+            _check_writable(out)   # before any chunk runs: the store is created once they are submitted
+
         def prepare() -> None:
             nonlocal repaired, removed
-            if fresh:
-                create_store(spec, out)
-            else:
-                repaired = _repair_coordinates(spec, out)
-                removed = remove_partial_writes(out)
+            with _sigint_deferred():   # a Ctrl-C takes effect once the template is whole (or removed)
+                if fresh:
+                    create_store(spec, out)
+                else:
+                    repaired = _repair_coordinates(spec, out)
+                    removed = remove_partial_writes(out)
 
         with _SigintDroppedOnceStored() as stored:
             with _executor(workers, scheduler, client) as client:
