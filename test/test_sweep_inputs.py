@@ -258,7 +258,7 @@ def test_sweep_plot_of_an_empty_directory_or_a_random_design_is_one_line(tmp_pat
     run_sweep(parse_spec({"base": {"t_end": 5.0}, "samples": {"n": 3, "ranges": {"d": [0, 0.2]}}}), design,
               progress=False)
     _one_line_exit_2(capsys, ["sweep-plot", str(design), "--x", "sample", "--y", "d", "--out",
-                              str(tmp_path / "a.png")], "'y'")
+                              str(tmp_path / "a.png")], "two grid dimensions for the maps (this one has sample)")
 
 
 @pytest.mark.parametrize("make_out, fragment", [
