@@ -203,7 +203,7 @@ def check_thermal_flags(args: argparse.Namespace, params: SimParameters) -> None
     if not params.thermal_noise:
         why = ("only for a run with thermal noise (--temperature > 0 or --thermal adiabatic, on a body that "
                "dissipates: d or gamma > 0, not the rigid model); this run draws no random numbers")
-        for name, value in (("seed", _seed_arg(args.seed)), ("sde_dt", args.sde_dt)):
+        for name, value in (("seed", None if args.seed is None else params.seed), ("sde_dt", args.sde_dt)):
             if value is not None:
                 raise ParameterError(name, value, why)
     if args.heat_capacity is not None and not params.adiabatic:

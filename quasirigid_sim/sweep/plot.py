@@ -52,7 +52,7 @@ def theory_rates(ds: Any, spec: SweepSpec | None = None) -> np.ndarray:
     """The linear theory's tail rate at every parameter point of a sweep Dataset (flattened, C order; one
     value for all the replicas of a point)."""
     spec = spec or stored_spec(ds)
-    return np.array([linear_tail_rate(spec.parameters(i * spec.paths)) for i in range(spec.points)])
+    return np.array([linear_tail_rate(spec.point_parameters(i)) for i in range(spec.points)])
 
 
 def output_formats() -> list[str]:
@@ -193,7 +193,7 @@ def _verdicts(ax: Any, xs: np.ndarray, ys: np.ndarray, view: Any) -> None:
 
 def _colour_values(ds: Any, spec: SweepSpec, name: str = "gamma") -> np.ndarray:
     """γ (mean over the axes) of every parameter point, flattened (C order), from the spec."""
-    return np.array([float(np.mean(getattr(spec.parameters(i * spec.paths), name))) for i in range(spec.points)])
+    return np.array([float(np.mean(getattr(spec.point_parameters(i), name))) for i in range(spec.points)])
 
 
 def _theory_panel(fig: Any, ax: Any, ds: Any, spec: SweepSpec) -> None:
@@ -260,10 +260,15 @@ def _mode(values: np.ndarray) -> np.ndarray:
     return flat[np.arange(flat.shape[0]), best].reshape(ordered.shape[:-1])
 
 
+def _censored(values: np.ndarray) -> np.ndarray:
+    """A censored time's values: NaN (not by t_end) as +∞, later than every value."""
+    return np.where(np.isnan(values), np.inf, values)
+
+
 def _censored_median(values: np.ndarray) -> np.ndarray:
     """The median along the last axis with NaN as +∞ (a censored time); NaN where it is +∞ (more than half
     the replicas without the event by t_end), as a map draws a run that never relaxed."""
-    median = np.median(np.where(np.isnan(values), np.inf, values), axis=-1)
+    median = np.median(_censored(values), axis=-1)
     return np.where(np.isinf(median), np.nan, median)
 
 
@@ -432,16 +437,14 @@ def median_interval(values: np.ndarray, level: float = 0.95) -> tuple[float, flo
     """
     from scipy.stats import binom
 
-    ordered = np.sort(np.where(np.isnan(values), np.inf, values))
+    ordered = np.sort(_censored(values))
     n = ordered.size
     if not n:
         return math.nan, math.nan, math.nan, math.nan
     below = int(binom.ppf((1 - level) / 2, n, 0.5))   # the least m with P(B ≤ m) ≥ α/2
     k = max(1, below if binom.cdf(below, n, 0.5) > (1 - level) / 2 else below + 1)   # P(B ≤ k − 1) ≤ α/2
     coverage = 1.0 - 2.0 * float(binom.cdf(k - 1, n, 0.5))
-    middle = n // 2
-    median = ordered[middle] if n % 2 else 0.5 * (ordered[middle - 1] + ordered[middle])
-    return float(median), float(ordered[k - 1]), float(ordered[n - k]), coverage
+    return float(np.median(ordered)), float(ordered[k - 1]), float(ordered[n - k]), coverage
 
 
 def _point_label(ds: Any, point: dict[str, int]) -> str:

@@ -182,15 +182,21 @@ class SweepSpec:
 
     def point(self, flat: int) -> dict[str, float]:
         """Swept values of run ``flat``'s point (C order over the grid, or the sample index)."""
-        flat = int(flat) // self.paths
+        return self._swept(int(flat) // self.paths)
+
+    def _swept(self, point: int) -> dict[str, float]:
         if self.is_grid:
-            index = np.unravel_index(flat, self.point_shape)
+            index = np.unravel_index(point, self.point_shape)
             return {name: float(values[i]) for (name, values), i in zip(self.axes.items(), index, strict=True)}
-        return {name: float(v) for name, v in zip(self.design_names, self.design[flat], strict=True)}
+        return {name: float(v) for name, v in zip(self.design_names, self.design[point], strict=True)}
 
     def parameters(self, flat: int) -> SimParameters:
         """The validated parameters of run ``flat`` (its point's: the replicas of a point share them)."""
-        return point_parameters(self.base_values, self.base, self.point(flat))
+        return self.point_parameters(int(flat) // self.paths)
+
+    def point_parameters(self, point: int) -> SimParameters:
+        """The validated parameters of parameter point ``point`` (an index over :attr:`point_shape`)."""
+        return point_parameters(self.base_values, self.base, self._swept(point))
 
     def values(self, indices: np.ndarray) -> dict[str, np.ndarray]:
         """The swept values of the runs ``indices`` (flat), one array per swept name."""
@@ -225,7 +231,7 @@ class SweepSpec:
         if base.temperature > 0 or base.adiabatic or not set(self.point_dims if self.is_grid else self.design_names
                                                               ) <= set(COLUMN_NAMES):
             points, where = np.unique(streams, return_inverse=True)
-            params = [self.parameters(int(p) * self.paths) for p in points]
+            params = [self.point_parameters(int(p)) for p in points]
             return Bodies.from_parameters([params[w] for w in where.ravel()], streams=streams, replicas=replicas)
         return _column_bodies(base, self.values(indices), streams, replicas)
 
