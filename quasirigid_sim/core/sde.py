@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from . import dop853
-from ._compiled import inline_kernel, kernel
+from ._compiled import inline_kernel, kernel, uncounted_kernel
 from .equations import body_angular_momentum, current_moments, principal_inertia, quaternion_norm, rhs
 from .lanes import FLOAT_ROWS, INT_ROWS, N_STATS, ONE_BODY, advance_single, lane_views, load_state
 from .layout import (
@@ -90,11 +90,11 @@ def workspace():  # pragma: no cover - compiled
 @inline_kernel
 def cos_sin(x):  # pragma: no cover - compiled
     """(cos x, sin x), by their series to x¹⁰ / x¹¹ for small x."""
-    if abs(x) < _SERIES_ANGLE:
+    if abs(x) < _SERIES_ANGLE:      # constant reciprocals (folded), not divisions: on the step's critical path
         x2 = x * x
-        c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24 + x2 * (-1.0 / 720 + x2 * (1.0 / 40320 - x2 / 3628800))))
+        c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24 + x2 * (-1.0 / 720 + x2 * (1.0 / 40320 - x2 * (1.0 / 3628800)))))
         s = x * (1.0 + x2 * (-1.0 / 6 + x2 * (1.0 / 120 + x2 * (-1.0 / 5040 + x2 * (1.0 / 362880
-                                                                                     - x2 / 39916800)))))
+                                                                                     - x2 * (1.0 / 39916800))))))
         return c, s
     return math.cos(x), math.sin(x)
 
@@ -222,8 +222,8 @@ def _drift_adaptive(x, p, h, rtol, atol, lane_floats, lane_ints):  # pragma: no 
 
 
 @inline_kernel
-def drift(x, p, h, temperature, rtol, atol, k1, k2, k3, k4, arg, backup, lane_floats, lane_ints):  # pragma: no cover
-    """The D sub-flow over h: (status, nfev, 1 if redone by DOP853 else 0)."""
+def _drift_rk4(x, p, h, temperature, k1, k2, k3, k4, arg, backup):  # pragma: no cover - compiled
+    """The D sub-flow over h by RK4, checked by its energy balance: True if accepted; else x is as before."""
     mech = mechanical_energy(x, p)
     before = mech + x[E_DIFFUSION] + x[E_FRICTION]
     for i in range(N_STATE):
@@ -231,31 +231,19 @@ def drift(x, p, h, temperature, rtol, atol, k1, k2, k3, k4, arg, backup, lane_fl
     _rk4(x, p, h, k1, k2, k3, k4, arg)
     residual = mechanical_energy(x, p) + x[E_DIFFUSION] + x[E_FRICTION] - before
     if abs(residual) <= ENERGY_CHECK_TEMPERATURE * temperature + ENERGY_CHECK_RELATIVE * abs(mech):
-        return dop853.OK, 4, 0
+        return True
     for i in range(N_STATE):      # also a NaN residual: RK4 left the domain
         x[i] = backup[i]
-    status, nfev = _drift_adaptive(x, p, h, rtol, atol, lane_floats, lane_ints)
-    return status, 4 + nfev, 1
+    return False
 
-
-# --- one step ----------------------------------------------------------------------
 
 @inline_kernel
-def isothermal_step(x, p, h, xi, rtol, atol, turn, kick, k1, k2, k3, k4, arg, backup, lane_floats,
-                    lane_ints):  # pragma: no cover - compiled
-    """One isothermal step with normals xi and the sub-flows' amplitudes per standard normal
-    (:func:`amplitudes`). Returns (status, nfev, fallbacks)."""
-    for a in range(3):
-        rotate_body(x, a, turn[a] * xi[TURN_FIRST + a])
-    for a in range(3):
-        x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_FIRST + a]
-    status, nfev, fell_back = drift(x, p, h, p[P_TEMPERATURE], rtol, atol, k1, k2, k3, k4, arg, backup, lane_floats, lane_ints)
-    for a in range(3):
-        x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_SECOND + a]
-    for a in range(2, -1, -1):
-        rotate_body(x, a, turn[a] * xi[TURN_SECOND + a])
-    _normalise(x)
-    return status, nfev, fell_back
+def drift(x, p, h, temperature, rtol, atol, k1, k2, k3, k4, arg, backup, lane_floats, lane_ints):  # pragma: no cover
+    """The D sub-flow over h: (status, nfev, 1 if redone by DOP853 else 0)."""
+    if _drift_rk4(x, p, h, temperature, k1, k2, k3, k4, arg, backup):
+        return dop853.OK, 4, 0
+    status, nfev = _drift_adaptive(x, p, h, rtol, atol, lane_floats, lane_ints)
+    return status, 4 + nfev, 1
 
 
 @inline_kernel
@@ -265,6 +253,35 @@ def _energy_of_angle(phi, k_axis, s1, s2, u1, u2):  # pragma: no cover - compile
     a = c * s1 + s * s2
     b = -s * s1 + c * s2
     return k_axis + 0.5 * (a * a * u1 + b * b * u2)
+
+
+@kernel
+def _turn_angle_rk4(total, k_axis, s1, s2, u1, u2, coef, dw):  # pragma: no cover - compiled
+    """φ(dw) of :func:`_adiabatic_turn` by RK4 in w on 8 sub-increments, stopping where ℰ reaches 0 (the
+    rare large turn: not inlined, so that the six inlined turns of a step stay small)."""
+    phi = 0.0
+    dws = dw / 8.0
+    for _ in range(8):
+        e1 = total - _energy_of_angle(phi, k_axis, s1, s2, u1, u2)
+        if not e1 > 0:
+            break
+        r1 = coef * math.sqrt(e1)
+        e2 = total - _energy_of_angle(phi + 0.5 * dws * r1, k_axis, s1, s2, u1, u2)
+        if not e2 >= 0:
+            break
+        r2 = coef * math.sqrt(e2)
+        e3 = total - _energy_of_angle(phi + 0.5 * dws * r2, k_axis, s1, s2, u1, u2)
+        if not e3 >= 0:
+            break
+        r3 = coef * math.sqrt(e3)
+        e4 = total - _energy_of_angle(phi + dws * r3, k_axis, s1, s2, u1, u2)
+        if not e4 >= 0:
+            break
+        trial = phi + dws * (r1 + 2.0 * (r2 + r3) + coef * math.sqrt(e4)) / 6.0
+        if not total - _energy_of_angle(trial, k_axis, s1, s2, u1, u2) >= 0:
+            break
+        phi = trial
+    return phi
 
 
 @inline_kernel
@@ -299,30 +316,9 @@ def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compile
     v = -(s2 * s2 - s1 * s1) * delta * inv_g
     y = coef * math.sqrt(g0) * dw
     if abs(0.5 * u * y) < 0.05:
-        phi = y * (1.0 + y * (0.25 * u + y * (v / 12.0 + y * u * (v - 8.0) / 96.0)))
+        phi = y * (1.0 + y * (0.25 * u + y * (v * (1.0 / 12.0) + y * u * (v - 8.0) * (1.0 / 96.0))))
     else:
-        phi = 0.0
-        dws = dw / 8.0
-        for _ in range(8):
-            e1 = total - _energy_of_angle(phi, k_axis, s1, s2, u1, u2)
-            if not e1 > 0:
-                break
-            r1 = coef * math.sqrt(e1)
-            e2 = total - _energy_of_angle(phi + 0.5 * dws * r1, k_axis, s1, s2, u1, u2)
-            if not e2 >= 0:
-                break
-            r2 = coef * math.sqrt(e2)
-            e3 = total - _energy_of_angle(phi + 0.5 * dws * r2, k_axis, s1, s2, u1, u2)
-            if not e3 >= 0:
-                break
-            r3 = coef * math.sqrt(e3)
-            e4 = total - _energy_of_angle(phi + dws * r3, k_axis, s1, s2, u1, u2)
-            if not e4 >= 0:
-                break
-            trial = phi + dws * (r1 + 2.0 * (r2 + r3) + coef * math.sqrt(e4)) / 6.0
-            if not total - _energy_of_angle(trial, k_axis, s1, s2, u1, u2) >= 0:
-                break
-            phi = trial
+        phi = _turn_angle_rk4(total, k_axis, s1, s2, u1, u2, coef, dw)
     ch, sh = cos_sin(0.5 * phi)   # the half angle turns the quaternion; the double-angle formulas, s
     c, s = 1.0 - 2.0 * sh * sh, 2.0 * sh * ch
     a = c * s1 + s * s2
@@ -369,29 +365,50 @@ def _adiabatic_turns(x, p, coef, sq, xi, first, sb, inv_i):  # pragma: no cover 
     return ok
 
 
+# --- one step: the noise of its first half, the drift, the noise of its second half -------------
+
 @inline_kernel
-def adiabatic_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4, arg, backup, lane_floats,
-                   lane_ints):  # pragma: no cover - compiled
-    """One adiabatic step with normals xi, the amplitudes (:func:`amplitudes`) and pk = p with d, γ × κ.
-    Returns (status, nfev, fallbacks)."""
-    sq = math.sqrt(0.5 * h)
-    turning = turn[0] != 0.0 or turn[1] != 0.0 or turn[2] != 0.0
+def _first_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i):  # pragma: no cover - compiled
+    """X₁X₂X₃ V (isothermal) or X₁X₂X₃ U₁U₂U₃ (adiabatic) with the normals xi and the sub-flows'
+    amplitudes per standard normal (:func:`amplitudes`). False if ℰ went negative."""
+    if adiabatic:
+        sq = math.sqrt(0.5 * h)
+        ok = True
+        if turning:
+            ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_FIRST, sb, inv_i)
+        _adiabatic_kicks(x, kick, sq, xi, KICK_FIRST)
+        return ok
+    for a in range(3):
+        rotate_body(x, a, turn[a] * xi[TURN_FIRST + a])
+    for a in range(3):
+        x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_FIRST + a]
+    return True
+
+
+@inline_kernel
+def _second_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses):  # pragma: no cover - compiled
+    """After the drift: ℰ gains the drift's losses (adiabatic; ``losses`` = E_diff + E_fric before it),
+    then V X₃X₂X₁ or U₃U₂U₁ X₃X₂X₁ (the kicks commute with each other), then |q| = 1. False if ℰ < 0."""
     ok = True
-    if turning:
-        ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_FIRST, sb, inv_i)
-    _adiabatic_kicks(x, kick, sq, xi, KICK_FIRST)
-    losses = x[E_DIFFUSION] + x[E_FRICTION]
-    status, nfev, fell_back = drift(x, pk, h, x[THERMAL_ENERGY] / p[P_HEAT_CAPACITY], rtol, atol, k1, k2, k3, k4,
-                                    arg, backup, lane_floats, lane_ints)
-    x[THERMAL_ENERGY] += x[E_DIFFUSION] + x[E_FRICTION] - losses
-    # the second half in reverse order: U₃U₂U₁ X₃X₂X₁ (the kicks commute with each other)
-    _adiabatic_kicks(x, kick, sq, xi, KICK_SECOND)
-    if turning:
-        ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_SECOND, sb, inv_i)
+    if adiabatic:
+        x[THERMAL_ENERGY] += x[E_DIFFUSION] + x[E_FRICTION] - losses
+        sq = math.sqrt(0.5 * h)
+        _adiabatic_kicks(x, kick, sq, xi, KICK_SECOND)
+        if turning:
+            ok &= _adiabatic_turns(x, p, turn, sq, xi, TURN_SECOND, sb, inv_i)
+    else:
+        for a in range(3):
+            x[SHAPE_RATE_0 + a] += kick[a] * xi[KICK_SECOND + a]
+        for a in range(2, -1, -1):
+            rotate_body(x, a, turn[a] * xi[TURN_SECOND + a])
     _normalise(x)
-    if status == dop853.OK and not ok:
-        status = dop853.NONFINITE
-    return status, nfev, fell_back
+    return ok
+
+
+@inline_kernel
+def _drift_temperature(x, p):  # pragma: no cover - compiled
+    """The T of the drift's energy check: the bath's, or ℰ/C before the drift."""
+    return x[THERMAL_ENERGY] / p[P_HEAT_CAPACITY] if is_adiabatic(p) else p[P_TEMPERATURE]
 
 
 # --- fixed steps to a time ---------------------------------------------------------------
@@ -436,18 +453,68 @@ def amplitudes(p, h, work):  # pragma: no cover - compiled
 
 
 @inline_kernel
-def one_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4, arg, backup, lane_floats,
-             lane_ints):  # pragma: no cover - compiled
-    """One step (isothermal or adiabatic), checked: (status, nfev, fallbacks)."""
-    if is_adiabatic(p):
-        status, nfev, fell_back = adiabatic_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4,
-                                                 arg, backup, lane_floats, lane_ints)
-    else:
-        status, nfev, fell_back = isothermal_step(x, p, h, xi, rtol, atol, turn, kick, k1, k2, k3, k4, arg, backup,
-                                                  lane_floats, lane_ints)
+def _finished(status, ok, x, p):  # pragma: no cover - compiled
+    """A step's status: the drift's, NONFINITE if ℰ went negative, then the state's checks (_checked)."""
+    if status == dop853.OK and not ok:
+        status = dop853.NONFINITE
     if status == dop853.OK:
         status = _checked(x, p)
-    return status, nfev, fell_back
+    return status
+
+
+@kernel
+def one_step(x, p, pk, h, xi, rtol, atol, turning, work):  # pragma: no cover - compiled
+    """One step (isothermal or adiabatic) with normals xi, checked: (status, nfev, fallbacks).
+
+    ``amplitudes`` set work's amplitudes for steps of h and ``prepare`` its pk (p with d, γ × κ, the
+    adiabatic drift's parameters).
+    """
+    stages, lane_floats, lane_ints, _, _, sb, inv_i, amp = work
+    adiabatic = is_adiabatic(p)
+    q = pk if adiabatic else p
+    ok = _first_half(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i)
+    losses = x[E_DIFFUSION] + x[E_FRICTION]
+    status, nfev, fell_back = drift(x, q, h, _drift_temperature(x, p), rtol, atol, stages[0], stages[1], stages[2],
+                                    stages[3], stages[4], stages[5], lane_floats, lane_ints)
+    ok &= _second_half(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i, losses)
+    return _finished(status, ok, x, p), nfev, fell_back
+
+
+#: _steps' status of a step whose RK4 drift missed its energy balance (x: after the first half)
+REDO_DRIFT = -1
+
+
+@uncounted_kernel
+def _steps(x, p, pk, key, step, k, n, h, kicking, turning, xi, turn, kick, sb, inv_i, k1, k2, k3, k4, arg,
+           backup):  # pragma: no cover - compiled
+    """Steps k … n − 1 (step k's normals named by ``step``) until all are taken, one fails, or one's RK4
+    drift misses its energy balance (REDO_DRIFT: x is after that step's first half, xi holds its normals).
+    Returns (status, the k after the last step taken, whether step k's first half kept ℰ ≥ 0 (REDO_DRIFT)).
+
+    Without reference counting (uncounted_kernel): with it, the step's dozen array arguments, passed down
+    through helpers inlined at IR level, cost atomic increfs and decrefs on every step (~0.3 µs of ~0.65
+    µs, bench_thermal.py). The fallback (it allocates) runs in the caller.
+    """
+    adiabatic = is_adiabatic(p)
+    q = pk if adiabatic else p
+    while k < n:
+        if kicking and turning:     # a channel without noise draws nothing
+            normals(key, step, 0, SLOTS_PER_STEP, xi)
+        elif kicking:
+            normals(key, step, KICK_FIRST, 6, xi)
+        elif turning:
+            normals(key, step, TURN_FIRST, 6, xi)
+        ok = _first_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i)
+        losses = x[E_DIFFUSION] + x[E_FRICTION]
+        if not _drift_rk4(x, q, h, _drift_temperature(x, p), k1, k2, k3, k4, arg, backup):
+            return REDO_DRIFT, k, ok
+        ok &= _second_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses)
+        status = _finished(dop853.OK, ok, x, p)
+        step += 1
+        k += 1
+        if status != dop853.OK:
+            return status, k, True
+    return dop853.OK, k, True
 
 
 @kernel
@@ -468,23 +535,26 @@ def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no
     stages, lane_floats, lane_ints, xi, pk, sb, inv_i, amp = work
     k1, k2, k3, k4, arg, backup = stages[0], stages[1], stages[2], stages[3], stages[4], stages[5]
     turn, kick = amp[0], amp[1]
+    adiabatic = is_adiabatic(p)
     nfev = 0
     fallbacks = 0
-    for k in range(n):
-        if kicking and turning:     # a channel without noise draws nothing
-            normals(key, step, 0, SLOTS_PER_STEP, xi)
-        elif kicking:
-            normals(key, step, KICK_FIRST, 6, xi)
-        elif turning:
-            normals(key, step, TURN_FIRST, 6, xi)
-        status, evals, fell_back = one_step(x, p, pk, h, xi, rtol, atol, turn, kick, sb, inv_i, k1, k2, k3, k4,
-                                            arg, backup, lane_floats, lane_ints)
-        step += 1
-        nfev += evals
-        fallbacks += fell_back
+    k = 0
+    while k < n:
+        status, done, ok = _steps(x, p, pk, key, step + k, k, n, h, kicking, turning, xi, turn, kick, sb, inv_i,
+                                  k1, k2, k3, k4, arg, backup)
+        nfev += 4 * (done - k)
+        k = done
+        if status == REDO_DRIFT:    # step k's drift, redone by DOP853 from the same state
+            losses = x[E_DIFFUSION] + x[E_FRICTION]
+            status, evals = _drift_adaptive(x, pk if adiabatic else p, h, rtol, atol, lane_floats, lane_ints)
+            ok &= _second_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses)
+            status = _finished(status, ok, x, p)
+            nfev += 4 + evals
+            fallbacks += 1
+            k += 1
         if status != dop853.OK:
-            return status, step, k + 1, nfev, fallbacks, t0 + (k + 1) * h
-    return dop853.OK, step, n, nfev, fallbacks, t1
+            return status, step + k, k, nfev, fallbacks, t0 + k * h
+    return dop853.OK, step + n, n, nfev, fallbacks, t1
 
 
 @inline_kernel
@@ -527,14 +597,13 @@ def advance_with_normals(x, p, h, xis, every, rtol, atol, out):  # pragma: no co
     """Steps of h with given normals xis (steps, 12), storing every ``every``-th state in ``out``
     (out[0] = start): coupled paths at several h (accuracy studies and tests). Returns the status."""
     work = workspace()
-    stages, lane_floats, lane_ints, _, pk, sb, inv_i, amp = work
+    pk = work[4]
     prepare(x, p, pk)
-    amplitudes(p, h, work)
+    _, turning = amplitudes(p, h, work)
     store_sample(x, p, out[0])
     j = 1
     for k in range(xis.shape[0]):
-        status, _, _ = one_step(x, p, pk, h, xis[k], rtol, atol, amp[0], amp[1], sb, inv_i, stages[0], stages[1],
-                                stages[2], stages[3], stages[4], stages[5], lane_floats, lane_ints)
+        status, _, _ = one_step(x, p, pk, h, xis[k], rtol, atol, turning, work)
         if status != dop853.OK:
             return status
         if (k + 1) % every == 0 and j < out.shape[0]:
