@@ -227,7 +227,7 @@ SMALL = {"base": {"preset": "case_e", "t_end": 40.0}, "axes": {"d": [0.0, 0.1, 0
 @pytest.mark.slow
 @pytest.mark.parametrize("n_kill, key, debris_in", [
     (3, r".*/completed/\d+\.\d+", "completed"),   # the third chunk's flags: data written, flags not
-    (2, r".*/\.zmetadata", "."),                    # the final consolidation (the first is the template's)
+    (3, r".*/drift_fallbacks/\d+\.\d+", "drift_fallbacks"),   # the third chunk's data, its flags not written
 ])
 def test_sigkill_mid_write_leaves_debris_that_readers_ignore_and_resume_removes(tmp_path, n_kill, key, debris_in):
     path = _write(tmp_path, SMALL)
@@ -239,9 +239,13 @@ def test_sigkill_mid_write_leaves_debris_that_readers_ignore_and_resume_removes(
                             timeout=120)
     assert killed.returncode == -signal.SIGKILL
     debris = _partial_writes(crashed)   # zarr writes keys concurrently: the one killed, maybe others
-    assert debris and {p.parent.resolve() for p in debris} == {(crashed / debris_in).resolve()}, debris
+    folders = {p.parent.resolve() for p in debris}
+    if debris_in == "completed":
+        assert folders == {(crashed / debris_in).resolve()}, debris
+    else:   # a block's data arrays are written together, its flags after them
+        assert (crashed / debris_in).resolve() in folders and (crashed / "completed").resolve() not in folders
     # readers: the consolidated metadata and every chunk are whole; the debris is never opened
-    assert int(_open(crashed)["completed"].sum()) == (4 if debris_in == "completed" else 8)
+    assert int(_open(crashed)["completed"].sum()) == 4
     assert main(["sweep-plot", str(crashed), "--x", "d", "--y", "gamma", "--out", str(tmp_path / "p.png")]) == 0
     rc = subprocess.run([str(BIN / "quasirigid-sim"), *args, "--resume"], capture_output=True, text=True,
                         timeout=120)

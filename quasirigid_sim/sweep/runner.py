@@ -229,23 +229,37 @@ def store_attributes(spec: SweepSpec) -> dict[str, Any]:
 def _write_template(spec: SweepSpec, path: Path) -> None:
     """Metadata and coordinates only (the data chunks come with the blocks): memory O(COORD_CHUNK)."""
     import zarr
+    from zarr.core.sync import sync
 
-    group = zarr.open_group(path, mode="w-", zarr_format=2, attributes=store_attributes(spec))
-    for array in data_arrays(spec):
-        _create(group, array.name, array.shape, array.chunks, array.dtype, array.fill_value,
-                {**array.attrs, "_ARRAY_DIMENSIONS": list(array.dims)})
-    for name, (dim, size, values) in coordinates(spec).items():
-        piece = min(size, COORD_CHUNK)
-        sample = values(0, min(size, 1))
-        stored = _create(group, name, (size,), (piece,), sample.dtype.str, math.nan if sample.dtype.kind == "f"
-                         else None, {"_ARRAY_DIMENSIONS": [dim]})
-        for lo in range(0, size, piece):
-            stored[lo:lo + piece] = values(lo, min(lo + piece, size))
+    sync(_write_template_async(spec, path))
     zarr.consolidate_metadata(path, zarr_format=2)
+
+
+async def _write_template_async(spec: SweepSpec, path: Path) -> None:
+    # the arrays are created concurrently on zarr's event loop: one by one through the synchronous API,
+    # each a round trip to that loop's thread, they were ~0.14 s of a 1-point sweep's ~1 s
+    import asyncio
+
+    import zarr.api.asynchronous as zarr_async
+
+    group = await zarr_async.open_group(path, mode="w-", zarr_format=2, attributes=store_attributes(spec))
+    coords = coordinates(spec)
+    samples = {name: values(0, min(size, 1)) for name, (_, size, values) in coords.items()}
+    created = await asyncio.gather(
+        *(_create(group, array.name, array.shape, array.chunks, array.dtype, array.fill_value,
+                  {**array.attrs, "_ARRAY_DIMENSIONS": list(array.dims)}) for array in data_arrays(spec)),
+        *(_create(group, name, (size,), (min(size, COORD_CHUNK),), samples[name].dtype.str,
+                  math.nan if samples[name].dtype.kind == "f" else None, {"_ARRAY_DIMENSIONS": [dim]})
+          for name, (dim, size, _) in coords.items()))
+    for stored, (_, size, values) in zip(created[len(created) - len(coords):], coords.values(), strict=True):
+        for lo in range(0, size, COORD_CHUNK):   # a piece at a time: memory O(COORD_CHUNK)
+            hi = min(lo + COORD_CHUNK, size)
+            await stored.setitem(slice(lo, hi), values(lo, hi))
 
 
 def _create(group: Any, name: str, shape: tuple[int, ...], chunks: tuple[int, ...], dtype: str,
             fill_value: float | None, attrs: dict[str, Any]) -> Any:
+    """The coroutine creating array ``name`` of the (async) group, CRC32-checked and compressed."""
     import numcodecs
 
     return group.create_array(name, shape=shape, chunks=chunks, dtype=dtype, fill_value=fill_value,
@@ -487,10 +501,17 @@ class _BlockWriter:
                            for a in data_arrays(spec)}
 
     def write(self, block: tuple[slice, ...], rows: np.ndarray) -> None:
+        from zarr.core.sync import sync
+
         shape = tuple(s.stop - s.start for s in block)
-        for name, values in _block_values(rows, shape).items():   # the data first, then the flags
-            self.arrays[name][block] = values
+        sync(self._write_data(block, _block_values(rows, shape)))   # the data first, then the flags
         self.arrays["completed"][block] = np.ones(shape, dtype="int8")
+
+    async def _write_data(self, block: tuple[slice, ...], data: dict[str, np.ndarray]) -> None:
+        # concurrently on zarr's event loop: one round trip to its thread per block, not one per array
+        import asyncio
+
+        await asyncio.gather(*(self.arrays[name].async_array.setitem(block, values) for name, values in data.items()))
 
 
 @contextlib.contextmanager
@@ -773,9 +794,8 @@ def run_sweep(spec: SweepSpec, out: Path, *, resume: bool = False, workers: int 
             with _executor(workers, scheduler, client) as client:
                 _run_pending(spec, out, pending, client, progress, on_block, done, prepare, stored)
                 stored.arm()
-            import zarr
-
-            zarr.consolidate_metadata(str(out))
+            # no consolidation here: the template's is the store's, as the blocks and a resume's repairs
+            # (coordinates' values, debris) write no metadata
     except KeyboardInterrupt:   # also while the cluster starts or the store is created
         raise SweepInterrupted("interrupted (Ctrl-C)", out, done["chunks"], len(pending), done["points"]) from None
     return {"points": spec.size, "replicas": spec.replicas, "chunks_run": len(pending), "seconds": time.monotonic() - start,
