@@ -8,6 +8,7 @@ starts without the compiled core, and the template holds no data.
 from __future__ import annotations
 
 import json
+import pickle
 import subprocess
 import sys
 
@@ -17,7 +18,7 @@ import xarray as xr
 
 from quasirigid_sim.core.batch import Bodies
 from quasirigid_sim.sweep import parse_spec
-from quasirigid_sim.sweep.runner import COORD_CHUNK, create_store, data_arrays
+from quasirigid_sim.sweep.runner import COORD_CHUNK, CompactBodies, create_store, data_arrays
 from quasirigid_sim.sweep.spec import COLUMN_NAMES, StreamedDesign
 
 SPECS = {
@@ -51,6 +52,26 @@ def test_a_block_packed_as_arrays_is_the_per_point_parameters_bit_for_bit(name):
     # the array path is the one taken for the names it covers, and only without thermal noise
     names = set(spec.dims if spec.is_grid else spec.design_names)
     assert (names <= set(COLUMN_NAMES) and spec.base.temperature == 0) == ("per point" not in name)
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_a_dask_task_carries_its_bodies_compacted_and_gets_them_back_bit_for_bit(name):
+    spec = parse_spec(SPECS[name])
+    bodies = spec.bodies(np.arange(spec.size))
+    zeros = np.flatnonzero((bodies.packed == 0.0).all(axis=0))
+    bodies.packed[::3, zeros] = -0.0   # equal to 0.0, but not the same bits: kept
+    bodies.y0[1::2, 0] = np.frombuffer(np.uint64(0x7FF8000000000001).tobytes(), float)[0]   # a NaN payload too
+    compact = pickle.loads(pickle.dumps(CompactBodies(bodies), protocol=5))
+    again = compact.bodies()
+    for key in CompactBodies.ARRAYS:
+        got, want = getattr(again, key), getattr(bodies, key)
+        assert got.dtype == want.dtype and got.shape == want.shape and (got.view("u8") == want.view("u8")).all(), key
+    sent = sum(values.nbytes + row.nbytes for _, row, _, values in compact.parts.values())
+    whole = sum(getattr(bodies, key).nbytes for key in CompactBodies.ARRAYS)
+    print(f"\n{name}: a task carries {sent} of {whole} bytes")
+    assert sent < whole
+    empty = CompactBodies(bodies.subset(np.arange(0))).bodies()
+    assert len(empty) == 0 and empty.packed.shape == (0, bodies.packed.shape[1])
 
 
 def test_the_cli_starts_without_the_compiled_core_or_the_store_libraries():

@@ -146,9 +146,39 @@ def block_bodies(spec: SweepSpec, indices: np.ndarray) -> Bodies:
     return spec.bodies(indices)
 
 
-def run_bodies(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings,
+class CompactBodies:
+    """A task's bodies as a Dask task carries them: each of their arrays as the columns that vary down it
+    and one row for the rest. In a sweep most columns are the base's (a random design over d and γ
+    varies 7 of the 42 numbers per body: 1.1 of 6.7 MB pickled for 20 000 bodies). Bit for bit: columns are
+    compared as bits, so -0.0 and 0.0, or two NaNs of different payloads, stay what they were."""
+
+    ARRAYS = ("y0", "packed", "rtol", "atol", "keys")
+
+    def __init__(self, bodies: Bodies) -> None:
+        self.n = len(bodies)
+        self.parts = {name: self._columns(getattr(bodies, name)) for name in self.ARRAYS}
+
+    def _columns(self, array: np.ndarray) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
+        flat = np.ascontiguousarray(array).reshape(self.n, math.prod(array.shape[1:]))
+        bits = flat.view(f"u{flat.itemsize}")
+        varying = np.flatnonzero((bits != bits[:1]).any(axis=0))
+        return array.shape, flat[:1].copy(), varying, flat[:, varying].copy()
+
+    def bodies(self) -> Bodies:
+        """The bodies, exactly."""
+        arrays = {}
+        for name, (shape, row, varying, values) in self.parts.items():
+            flat = np.repeat(row, self.n, axis=0)
+            flat[:, varying] = values
+            arrays[name] = flat.reshape(shape)
+        return Bodies(**arrays)
+
+
+def run_bodies(bodies: Bodies | CompactBodies, t_end: float, dt_out: float, settings: DetectorSettings,
                threads: int | None = None) -> np.ndarray:
     """Summary rows of a task's bodies (what a task computes; ``threads`` None: every core)."""
+    if isinstance(bodies, CompactBodies):
+        bodies = bodies.bodies()
     return run_batch(bodies, t_end, dt_out, settings, workers=threads)
 
 
@@ -614,7 +644,7 @@ def _dask_results(spec: SweepSpec, pending: list[tuple[slice, ...]], client: Any
         if block is None:
             return None
         # one thread per task on the worker: Dask's worker threads give the parallelism
-        fut = client.submit(run_bodies, block_bodies(spec, block_indices(spec.shape, block)), spec.t_end,
+        fut = client.submit(run_bodies, CompactBodies(block_bodies(spec, block_indices(spec.shape, block))), spec.t_end,
                             spec.dt_out, spec.settings, 1, pure=False, retries=3)
         futures[fut] = block
         return fut
