@@ -31,9 +31,9 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "quasirigid-sim = quasirigid_sim.cli:run",
-            "sim_node = quasirigid_sim.nodes.sim_node:main",
-            "recorder_node = quasirigid_sim.nodes.recorder_node:main",
+            "quasirigid-sim = quasirigid_sim._entry:quasirigid_sim",
+            "sim_node = quasirigid_sim._entry:sim_node",
+            "recorder_node = quasirigid_sim._entry:recorder_node",
         ],
     },
 )

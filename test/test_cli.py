@@ -202,3 +202,44 @@ def test_ctrl_c_after_the_result_is_printed_changes_nothing_and_prints_no_traceb
     _, err = proc.communicate(timeout=120)
     assert line.startswith("wrote ") and proc.returncode == 0, (line, err)
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+
+
+#: a Ctrl-C arriving while a console script imports its command (the finder raises it there)
+CTRL_C_DURING_IMPORT = """
+import sys
+class CtrlC:
+    def find_spec(self, name, path=None, target=None):
+        if name == sys.argv[1]:
+            raise KeyboardInterrupt
+sys.meta_path.insert(0, CtrlC())
+from quasirigid_sim import _entry
+getattr(_entry, sys.argv[2])()
+"""
+
+
+@pytest.mark.parametrize("module, script, status", [("quasirigid_sim.cli", "quasirigid_sim", 130),
+                                                     ("numpy", "quasirigid_sim", 130),
+                                                     ("quasirigid_sim.nodes.sim_node", "sim_node", 0),
+                                                     ("quasirigid_sim.nodes.recorder_node", "recorder_node", 0)])
+def test_ctrl_c_while_a_console_script_imports_its_command_is_its_ctrl_c_status_not_a_traceback(module, script,
+                                                                                                 status):
+    done = subprocess.run([sys.executable, "-c", CTRL_C_DURING_IMPORT, module, script], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == status and done.stderr == "", done.stderr
+
+
+@pytest.mark.parametrize("mapped", ["_multiarray_umath", "libllvmlite"])
+def test_a_real_ctrl_c_while_the_executable_imports_exits_130_without_a_traceback(mapped):
+    """SIGINT once numpy's (the CLI module's import) or numba's (the command's) library is mapped."""
+    import signal
+
+    exe = Path(sys.executable).parent / "quasirigid-sim"
+    proc = subprocess.Popen([str(exe), "run", "--preset", "case_e", "--t-end", "100000", "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    maps = Path(f"/proc/{proc.pid}/maps")
+    deadline = time.monotonic() + 30
+    while mapped not in maps.read_text() and time.monotonic() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
