@@ -10,8 +10,10 @@ from __future__ import annotations
 import importlib
 import sys
 
-#: what each command exits with on Ctrl-C: the CLI 130 (as an interrupted sweep), a node 0 (its shutdown)
-_CTRL_C_STATUS = {"quasirigid_sim.cli": 130, "quasirigid_sim.nodes.sim_node": 0,
+#: the CLI's exit status after a Ctrl-C (cli.main's, an interrupted sweep's)
+INTERRUPTED = 130
+#: what each command exits with on Ctrl-C: the CLI INTERRUPTED, a node 0 (its shutdown)
+_CTRL_C_STATUS = {"quasirigid_sim.cli": INTERRUPTED, "quasirigid_sim.nodes.sim_node": 0,
                   "quasirigid_sim.nodes.recorder_node": 0}
 
 

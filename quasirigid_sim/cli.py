@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from ._entry import INTERRUPTED
 from .core.config import ConfigError, preset_path, read_parameter_file, split_parameters
 from .core.outputs import check_output
 from .core.parameters import (
@@ -428,7 +429,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         below_bar = "\n" if not args.no_progress and sys.stderr.isatty() else ""   # the bar has no newline yet
         interrupted = isinstance(stop, SweepInterrupted)
         print(f"{below_bar}quasirigid-sim: {'' if interrupted else 'error: '}{stop}", file=sys.stderr)
-        return 130 if interrupted else 2
+        return INTERRUPTED if interrupted else 2
     if figures["partial_writes_removed"]:
         print(f"removed {figures['partial_writes_removed']} half-written keys the crashed run left in {out}")
     if figures["coordinates_repaired"]:
@@ -519,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"quasirigid-sim: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 130
+        return INTERRUPTED
     except BrokenPipeError:  # stdout closed early (`| head`): not an error of ours
         import os
 

@@ -27,8 +27,8 @@ quiet_pip install --quiet "${reqs[@]}"
 quiet_pip install --quiet --no-deps -e "$here"
 # the package's bytecode, once: an editable install compiles none, and where PYTHONDONTWRITEBYTECODE
 # is set no run writes it, so every start compiled ~30 modules (0.06 s of a 1-point sweep's ~1 s);
-# a source edited later is compiled in memory as usual (its stale .pyc is not used)
-"$venv/bin/python" -m compileall -q "$here/quasirigid_sim" >/dev/null
+# checked by the source's hash, so a source edited later is compiled afresh (its .pyc is not used)
+"$venv/bin/python" -m compileall -q --invalidation-mode checked-hash "$here/quasirigid_sim"
 # numba compiles each kernel on first use (cached on disk): once here, not in the first run or node
 # (a minute on a fresh install; a few seconds when the cache is warm)
 "$venv/bin/python" -m quasirigid_sim.core.warmup

@@ -228,18 +228,24 @@ def test_ctrl_c_while_a_console_script_imports_its_command_is_its_ctrl_c_status_
     assert done.returncode == status and done.stderr == "", done.stderr
 
 
-@pytest.mark.parametrize("mapped", ["_multiarray_umath", "libllvmlite"])
-def test_a_real_ctrl_c_while_the_executable_imports_exits_130_without_a_traceback(mapped):
-    """SIGINT once numpy's (the CLI module's import) or numba's (the command's) library is mapped."""
+def test_a_real_ctrl_c_while_the_executable_imports_the_cli_exits_130_without_a_traceback():
+    """A real SIGINT as soon as numpy's library is mapped: the CLI module is being imported (numpy comes with
+    it), before cli.main's own handler exists (the 53e0774 executable exited -2 with a traceback here). The
+    test above pins the guard itself; this one, that the executable goes through it."""
     import signal
 
     exe = Path(sys.executable).parent / "quasirigid-sim"
     proc = subprocess.Popen([str(exe), "run", "--preset", "case_e", "--t-end", "100000", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    maps = Path(f"/proc/{proc.pid}/maps")
-    deadline = time.monotonic() + 30
-    while mapped not in maps.read_text() and time.monotonic() < deadline:
-        time.sleep(0.002)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    try:
+        maps = Path(f"/proc/{proc.pid}/maps")
+        deadline = time.monotonic() + 30
+        while "_multiarray_umath" not in maps.read_text():
+            assert time.monotonic() < deadline, "numpy was never mapped"
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
     assert proc.returncode == 130 and "Traceback" not in err, err

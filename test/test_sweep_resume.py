@@ -24,6 +24,7 @@ from sweep_support import open_store as _open
 from sweep_support import write_spec as _write
 
 from quasirigid_sim.cli import main
+from quasirigid_sim.core.parameters import ParameterError
 from quasirigid_sim.sweep import load_spec, parse_spec, run_sweep
 from quasirigid_sim.sweep.runner import create_store
 
@@ -74,7 +75,8 @@ from quasirigid_sim.cli import main
 sys.exit(main(sys.argv[2:]))
 """
 #: creating SMALL's store renames 61 keys (metadata and coordinates only, no data chunk): the first .zgroup,
-#: .zattrs, arrays, coordinates, the consolidated metadata (59), the last group key (60), the folder itself (61)
+#: .zattrs, then the arrays' and coordinates' keys (created concurrently: in no fixed order), the consolidated
+#: metadata (59), the last group key (60), the folder itself (61)
 CREATION_RENAMES = 61
 
 
@@ -93,6 +95,43 @@ def test_a_kill_at_any_stage_of_creation_leaves_no_store_and_the_next_run_comple
     assert main([*args, *resume]) == 0
     assert _open(out).identical(_open(reference))
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".creating")]
+
+
+def test_a_creation_that_fails_leaves_nothing_once_its_other_writes_have_ended(tmp_path, monkeypatch):
+    """One key's write fails (a full disk) while the template's other keys are written concurrently: the
+    error is raised once they have all ended, so the clean-up is not undone by a write still under way."""
+    import errno
+
+    import zarr.storage._local as local
+
+    real = local._put
+
+    def put(path, value, exclusive=False):
+        if path.parent.name == "verdict" and path.name == ".zarray":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        time.sleep(0.05)   # the others are still writing when that one fails
+        return real(path, value, exclusive)
+
+    monkeypatch.setattr(local, "_put", put)
+    out = tmp_path / "s.zarr"
+    with pytest.raises(ParameterError, match="nothing was left behind"):
+        create_store(parse_spec(SMALL), out)
+    time.sleep(0.5)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_resumed_store_with_a_coordinate_of_fill_values_has_nothing_to_repair(tmp_path, capsys):
+    # replicas: 1 makes the coordinate replica = [0], int64's fill value: its chunk was not written, and
+    # every --resume "rewrote 1 damaged coordinates"
+    spec = {"base": {"preset": "case_e", "t_end": 2.0, "temperature": 0.01}, "axes": {"d": [0.1, 0.2]},
+            "replicas": 1}
+    path = _write(tmp_path, spec)
+    out = tmp_path / "s.zarr"
+    assert main(["sweep", str(path), "--out", str(out), "--no-progress"]) == 0
+    assert (out / "replica" / "0").is_file()
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--no-progress", "--resume"]) == 0
+    assert "rewrote" not in capsys.readouterr().out
 
 
 def test_a_store_whose_creation_completed_has_every_array_checksummed(reference):

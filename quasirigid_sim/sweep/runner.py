@@ -268,14 +268,12 @@ def _write_template(spec: SweepSpec, path: Path) -> None:
 async def _write_template_async(spec: SweepSpec, path: Path) -> None:
     # the arrays are created concurrently on zarr's event loop: one by one through the synchronous API,
     # each a round trip to that loop's thread, they were ~0.14 s of a 1-point sweep's ~1 s
-    import asyncio
-
     import zarr.api.asynchronous as zarr_async
 
     group = await zarr_async.open_group(path, mode="w-", zarr_format=2, attributes=store_attributes(spec))
     coords = coordinates(spec)
     samples = {name: values(0, min(size, 1)) for name, (_, size, values) in coords.items()}
-    created = await asyncio.gather(
+    created = await _all(
         *(_create(group, array.name, array.shape, array.chunks, array.dtype, array.fill_value,
                   {**array.attrs, "_ARRAY_DIMENSIONS": list(array.dims)}) for array in data_arrays(spec)),
         *(_create(group, name, (size,), (min(size, COORD_CHUNK),), samples[name].dtype.str,
@@ -287,14 +285,29 @@ async def _write_template_async(spec: SweepSpec, path: Path) -> None:
             await stored.setitem(slice(lo, hi), values(lo, hi))
 
 
+async def _all(*writes: Any) -> list[Any]:
+    """Await every write, then raise the first failure: with asyncio.gather's first-exception return the
+    others would go on writing after the caller has cleaned up (a creation's hidden sibling made anew)."""
+    import asyncio
+
+    results = await asyncio.gather(*writes, return_exceptions=True)
+    for result in results:
+        if isinstance(result, BaseException):
+            raise result
+    return results
+
+
 def _create(group: Any, name: str, shape: tuple[int, ...], chunks: tuple[int, ...], dtype: str,
             fill_value: float | None, attrs: dict[str, Any]) -> Any:
-    """The coroutine creating array ``name`` of the (async) group, CRC32-checked and compressed."""
+    """The coroutine creating array ``name`` of the (async) group, CRC32-checked and compressed; it writes
+    every chunk, fill values too (a coordinate [0] of int64 is its fill value: unwritten, --resume found it
+    missing and rewrote it every time)."""
     import numcodecs
 
     return group.create_array(name, shape=shape, chunks=chunks, dtype=dtype, fill_value=fill_value,
                               filters=[_crc32()], compressors=numcodecs.get_codec(COMPRESSOR), attributes=attrs,
-                              chunk_key_encoding={"name": "v2", "separator": "."})
+                              chunk_key_encoding={"name": "v2", "separator": "."},
+                              config={"write_empty_chunks": True})
 
 
 def _jsonable(value: Any) -> Any:
@@ -539,9 +552,7 @@ class _BlockWriter:
 
     async def _write_data(self, block: tuple[slice, ...], data: dict[str, np.ndarray]) -> None:
         # concurrently on zarr's event loop: one round trip to its thread per block, not one per array
-        import asyncio
-
-        await asyncio.gather(*(self.arrays[name].async_array.setitem(block, values) for name, values in data.items()))
+        await _all(*(self.arrays[name].async_array.setitem(block, values) for name, values in data.items()))
 
 
 @contextlib.contextmanager
@@ -574,8 +585,8 @@ def _sigint_deferred(finishing: _SigintDroppedOnceStored | None = None) -> Itera
 
 class _SigintDroppedOnceStored:
     """From :meth:`arm` (every block stored) to the exit, SIGINT is ignored (main thread; else nothing): the
-    store is whole then, and a Ctrl-C while the cluster shuts down (up to 30 s) or the metadata is
-    consolidated would only report a complete store as interrupted."""
+    store is whole then, and a Ctrl-C while the cluster shuts down (up to 30 s) would only report a
+    complete store as interrupted."""
 
     def __enter__(self) -> _SigintDroppedOnceStored:
         self.previous: Any = None
