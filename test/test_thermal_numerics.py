@@ -255,9 +255,9 @@ def test_drift_of_a_needle_state_falls_back_and_keeps_the_energy_balance():
     stages, K, vec = work[0], work[1], work[2]
     before = sde.mechanical_energy(x, p)
     plain = x.copy()
-    sde._rk4(plain, p, 0.05, stages[0], stages[1], stages[2], stages[3], stages[4])
+    sde.rk4_lanes((0,), 1, plain, p, np.array([0.05]), stages[0], stages[1], stages[2], stages[3], stages[4])
     residual_rk4 = sde.mechanical_energy(plain, p) + plain[10] + plain[11] - before
-    status, nfev, fell_back = sde.drift(x, p, 0.05, 0.1, 1e-10, 1e-12, stages[0], stages[1], stages[2], stages[3],
+    status, nfev, fell_back = sde.drift(x, p, np.array([0.05]), 0.1, 1e-10, 1e-12, stages[0], stages[1], stages[2], stages[3],
                                         stages[4], stages[5], K, vec)
     residual = sde.mechanical_energy(x, p) + x[10] + x[11] - before
     print(f"\nneedle state: RK4 energy residual {residual_rk4:.2e}, after the fallback {residual:.2e} ({nfev} evaluations)")

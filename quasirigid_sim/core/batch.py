@@ -28,6 +28,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ from . import thermal
 from ._compiled import default_workers
 from .equations import initial_state, pack_parameters
 from .lanes import STAT_FINISHED, Lanes, lane_count
-from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_NOISE, P_REST, P_S
+from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_NOISE, P_REST, P_S, P_SDE_DT
 from .parameters import SimParameters
 from .run import sample_count, sample_times
 from .summary import DetectorSettings
@@ -112,7 +113,7 @@ def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     ``max_steps`` caps the steps of one body (status MAX_STEPS past it);
     ``progress(n_done)`` is called from this thread as bodies finish;
     ``lanes`` bodies per thread in lockstep (default :func:`.lanes.lane_count`).
-    Bodies at T > 0 take the stochastic path (:mod:`.thermal`, one body per thread at a time),
+    Bodies at T > 0 take the stochastic path (:class:`.thermal.ThermalLanes`, on lanes too),
     after the deterministic ones.
     """
     noisy = bodies.packed[:, P_NOISE] != 0.0
@@ -121,26 +122,38 @@ def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     quiet, loud = np.flatnonzero(~noisy), np.flatnonzero(noisy)
     out = np.full((len(bodies), N_SUMMARY), np.nan)
     out[quiet] = run_lanes(bodies.subset(quiet), t_end, dt_out, settings, workers, max_steps, progress, lanes)
+    offset = (lambda done: progress(quiet.size + done)) if progress is not None else None
+    out[loud] = run_thermal_lanes(bodies.subset(loud), t_end, dt_out, settings, workers, max_steps, offset, lanes)
+    return out
+
+
+def run_thermal_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
+                      workers: int | None = None, max_steps: int = 1_000_000,
+                      progress: Callable[[int], None] | None = None, lanes: int | None = None) -> np.ndarray:
+    """:func:`run_batch` of bodies that all have thermal noise, on the thermal lanes (:mod:`.thermal`).
+
+    Dearest first: the bodies with the smallest step (the most steps) start first.
+    """
+    times = sample_times(t_end, dt_out)
     g = (settings or DetectorSettings()).as_array()
-    n_samples = sample_count(t_end, dt_out)
-    rows = np.full((loud.size, N_SUMMARY), np.nan)
-    sub = bodies.subset(loud)
-    blocks = [(lo, min(lo + thermal.BLOCK, loud.size)) for lo in range(0, loud.size, thermal.BLOCK)]
+    out = np.full((len(bodies), N_SUMMARY), np.nan)
+    args = (bodies.y0, bodies.packed, bodies.keys, bodies.rtol, bodies.atol)
 
-    def work(block: tuple[int, int]) -> int:
-        lo, hi = block
-        thermal.run_block(sub.y0[lo:hi], sub.packed[lo:hi], sub.keys[lo:hi], sub.rtol[lo:hi], sub.atol[lo:hi],
-                          float(t_end), float(dt_out), n_samples, g, max_steps, rows[lo:hi])
-        return hi - lo
+    def advance(work: thermal.ThermalLanes, queue: np.ndarray, drain: bool) -> None:
+        work.advance_batch(*args, queue, times, g, max_steps, out, drain)
 
-    done = quiet.size
-    with ThreadPoolExecutor(max(1, min(workers or default_workers(), len(blocks))),
-                            thread_name_prefix="thermal") as pool:
-        for count in pool.map(work, blocks):
-            done += count
-            if progress is not None:
-                progress(done)
-    out[loud] = rows
+    _scheduled(np.argsort(bodies.packed[:, P_SDE_DT], kind="stable"), lane_count(lanes), workers,
+               lambda count: thermal.ThermalLanes(count, g.size), advance, lambda w: int(w.finished[0]), progress)
+    return out
+
+
+def run_thermal_scalar(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
+                       max_steps: int = 1_000_000) -> np.ndarray:
+    """The thermal rows one body after another on one thread (:func:`.thermal.run_block`, the scalar path
+    the lanes reproduce bit for bit): the reference of the tests and benchmarks/bench_thermal.py."""
+    out = np.full((len(bodies), N_SUMMARY), np.nan)
+    thermal.run_block(bodies.y0, bodies.packed, bodies.keys, bodies.rtol, bodies.atol, float(t_end), float(dt_out),
+                      sample_count(t_end, dt_out), (settings or DetectorSettings()).as_array(), max_steps, out)
     return out
 
 
@@ -154,38 +167,51 @@ def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
     rows hold the final state and the counts, not a summary.
     """
     times = sample_times(t_end, dt_out)
-    count = lane_count(lanes)
     g = (settings or DetectorSettings()).as_array()
     out = np.full((len(bodies), N_SUMMARY), np.nan)
-    if len(bodies) == 0:
-        return out
-    n_threads = max(1, min(workers or default_workers(), -(-len(bodies) // count)))
-    block = max(1, min(BLOCK, -(-len(bodies) // (BLOCKS_PER_THREAD * n_threads))))
-    order = cost_order(bodies)
-    blocks = iter([order[lo:lo + block] for lo in range(0, len(bodies), block)])
-    lock = threading.Lock()
-    workspaces = [Lanes(count) for _ in range(n_threads)]
     args = (bodies.y0, bodies.packed, bodies.rtol, bodies.atol)
+
+    def advance(work: Lanes, queue: np.ndarray, drain: bool) -> None:
+        work.advance_batch(*args, queue, float(t_end), times, g, max_steps, out, drain, observe)
+
+    _scheduled(cost_order(bodies), lane_count(lanes), workers, lambda count: Lanes(count), advance,
+               lambda w: int(w.work.stats[STAT_FINISHED]), progress)
+    return out
+
+
+def _scheduled(order: np.ndarray, count: int, workers: int | None, workspace: Callable[[int], Any],
+               advance: Callable[[Any, np.ndarray, bool], None], finished: Callable[[Any], int],
+               progress: Callable[[int], None] | None) -> None:
+    """Run the bodies ``order`` on threads, each with a workspace of ``count`` lanes taking the next small
+    block of bodies (``advance(workspace, queue, drain)``: the lanes keep their bodies between blocks, and
+    drain them at the end); ``progress`` gets the sum of ``finished(workspace)`` from this thread."""
+    if order.size == 0:
+        return
+    n_threads = max(1, min(workers or default_workers(), -(-order.size // count)))
+    block = max(1, min(BLOCK, -(-order.size // (BLOCKS_PER_THREAD * n_threads))))
+    blocks = iter([order[lo:lo + block] for lo in range(0, order.size, block)])
+    lock = threading.Lock()
+    workspaces = [workspace(count) for _ in range(n_threads)]
     reported = [0]
 
     def report() -> None:
-        done = sum(int(w.work.stats[STAT_FINISHED]) for w in workspaces)
+        done = sum(finished(w) for w in workspaces)
         if progress is not None and done != reported[0]:
             reported[0] = done
             progress(done)
 
     stop = threading.Event()   # set when this thread leaves early (Ctrl-C): the others end after their block
 
-    def work(lanes_: Lanes, after_block: Callable[[], None]) -> None:
+    def work(lanes_: Any, after_block: Callable[[], None]) -> None:
         while not stop.is_set():
             with lock:
                 queue = next(blocks, None)
             if queue is None:
                 break
-            lanes_.advance_batch(*args, queue, float(t_end), times, g, max_steps, out, False, observe)
+            advance(lanes_, queue, False)
             after_block()
         if not stop.is_set():
-            lanes_.advance_batch(*args, order[:0], float(t_end), times, g, max_steps, out, True, observe)
+            advance(lanes_, order[:0], True)
 
     if n_threads == 1:
         work(workspaces[0], report)
@@ -199,5 +225,4 @@ def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
             finally:
                 stop.set()
     report()
-    return out
 

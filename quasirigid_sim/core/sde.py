@@ -32,7 +32,17 @@ import numpy as np
 
 from . import dop853
 from ._compiled import inline_kernel, kernel, uncounted_kernel
-from .equations import body_angular_momentum, current_moments, principal_inertia, quaternion_norm, rhs
+from .equations import (
+    ONE_LANE,
+    body_angular_momentum,
+    current_moments,
+    lane_moments,
+    lane_quaternion_norm,
+    principal_inertia,
+    quaternion_norm,
+    rhs,
+    rhs_lanes,
+)
 from .lanes import FLOAT_ROWS, INT_ROWS, N_STATS, ONE_BODY, advance_single, lane_views, load_state
 from .layout import (
     E_DIFFUSION,
@@ -80,9 +90,10 @@ def new_workspace() -> tuple[np.ndarray, ...]:
 @kernel
 def workspace():  # pragma: no cover - compiled
     """(RK4 stages and backup, the DOP853 fallback's one-lane workspace (:mod:`.lanes`: floats, ints),
-    the step's normals, p with d and γ × κ, body-frame S, 1/I, the sub-flows' amplitudes (turn, kick))."""
+    the step's normals, p with d and γ × κ, body-frame S, 1/I, the sub-flows' amplitudes (turn, kick),
+    the step h as the one lane of :func:`rk4_lanes`)."""
     return (np.empty((6, N_THERMAL_STATE)), np.zeros(FLOAT_ROWS + ONE_BODY), np.zeros(INT_ROWS + N_STATS, np.int64),
-            np.zeros(SLOTS_PER_STEP), np.empty(N_PARAMS), np.empty(3), np.empty(3), np.empty((2, 3)))
+            np.zeros(SLOTS_PER_STEP), np.empty(N_PARAMS), np.empty(3), np.empty(3), np.empty((2, 3)), np.zeros(1))
 
 
 # --- small helpers -----------------------------------------------------------------
@@ -128,19 +139,28 @@ def _normalise(x):  # pragma: no cover - compiled
 
 
 @inline_kernel
-def mechanical_energy(y, p):  # pragma: no cover - compiled
-    """E_mech = K_rot + K_dil + V_el of state ``y`` (the first N_STATE numbers)."""
-    norm = quaternion_norm(y)
-    s0, s1, s2 = body_angular_momentum(y[0] / norm, y[1] / norm, y[2] / norm, y[3] / norm,
-                                       p[P_S], p[P_S + 1], p[P_S + 2])
-    m0, m1, m2 = current_moments(y, p)
+def lane_mechanical_energy(y, S, j, p, lane):  # pragma: no cover - compiled
+    """E_mech = K_rot + K_dil + V_el of slot j of the flat lane array y (rows of S) with lane ``lane``'s
+    parameters (the first N_STATE rows). The elastic terms are computed and selected (no branch), so a
+    loop over lanes stays vectorized."""
+    norm = lane_quaternion_norm(y, S, j)
+    s0, s1, s2 = body_angular_momentum(y[j] / norm, y[S + j] / norm, y[2 * S + j] / norm, y[3 * S + j] / norm,
+                                       p[P_S * S + lane], p[(P_S + 1) * S + lane], p[(P_S + 2) * S + lane])
+    m0, m1, m2 = lane_moments(y, j, p, lane, S)
     i0, i1, i2 = principal_inertia(m0, m1, m2)
     energy = 0.5 * (s0 * s0 / i0 + s1 * s1 / i1 + s2 * s2 / i2)
-    if p[P_RIGID] == 0.0:
-        energy += 2.0 * (y[SHAPE_RATE_0] ** 2 + y[SHAPE_RATE_0 + 1] ** 2 + y[SHAPE_RATE_0 + 2] ** 2)
-        energy += 0.5 * ((m0 - p[P_REST]) ** 2 / p[P_SIGMA] + (m1 - p[P_REST + 1]) ** 2 / p[P_SIGMA + 1]
-                         + (m2 - p[P_REST + 2]) ** 2 / p[P_SIGMA + 2])
-    return energy
+    v0, v1, v2 = y[SHAPE_RATE_0 * S + j], y[(SHAPE_RATE_0 + 1) * S + j], y[(SHAPE_RATE_0 + 2) * S + j]
+    soft = energy + 2.0 * (v0 ** 2 + v1 ** 2 + v2 ** 2)
+    soft += 0.5 * ((m0 - p[P_REST * S + lane]) ** 2 / p[P_SIGMA * S + lane]
+                   + (m1 - p[(P_REST + 1) * S + lane]) ** 2 / p[(P_SIGMA + 1) * S + lane]
+                   + (m2 - p[(P_REST + 2) * S + lane]) ** 2 / p[(P_SIGMA + 2) * S + lane])
+    return soft if p[P_RIGID * S + lane] == 0.0 else energy
+
+
+@inline_kernel
+def mechanical_energy(y, p):  # pragma: no cover - compiled
+    """E_mech = K_rot + K_dil + V_el of state ``y`` (the first N_STATE numbers): one lane."""
+    return lane_mechanical_energy(y, 1, 0, p, 0)
 
 
 @inline_kernel
@@ -182,20 +202,47 @@ def prepare(x, p, pk):  # pragma: no cover - compiled
 # (ws[0]) or a tuple item made per step costs reference counting (~0.3 µs per step measured).
 
 @inline_kernel
-def _rk4(x, p, h, k1, k2, k3, k4, arg):  # pragma: no cover - compiled
-    """One classical RK4 step of rhs on x[:N_STATE] (k1–k4: stages, arg: the stage argument)."""
-    rhs(x, p, k1)
+def rk4_lanes(tag, L, x, p, h, k1, k2, k3, k4, arg):  # pragma: no cover - compiled
+    """One classical RK4 step of rhs on every lane l < L of the flat lane array x (rows of S = len(tag), the
+    first N_STATE rows), lane l by h[l] (k1–k4: stages, arg: the stage argument; as rhs_lanes, L the runtime
+    trip count that lets LLVM vectorize the loops). One lane (ONE_LANE, L = 1) is the scalar step."""
+    S = len(tag)
+    rhs_lanes(tag, L, x, p, k1)
     for i in range(N_STATE):
-        arg[i] = x[i] + 0.5 * h * k1[i]
-    rhs(arg, p, k2)
+        for lane in range(L):
+            m = i * S + lane
+            arg[m] = x[m] + 0.5 * h[lane] * k1[m]
+    rhs_lanes(tag, L, arg, p, k2)
     for i in range(N_STATE):
-        arg[i] = x[i] + 0.5 * h * k2[i]
-    rhs(arg, p, k3)
+        for lane in range(L):
+            m = i * S + lane
+            arg[m] = x[m] + 0.5 * h[lane] * k2[m]
+    rhs_lanes(tag, L, arg, p, k3)
     for i in range(N_STATE):
-        arg[i] = x[i] + h * k3[i]
-    rhs(arg, p, k4)
+        for lane in range(L):
+            m = i * S + lane
+            arg[m] = x[m] + h[lane] * k3[m]
+    rhs_lanes(tag, L, arg, p, k4)
     for i in range(N_STATE):
-        x[i] += h * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) / 6.0
+        for lane in range(L):
+            m = i * S + lane
+            x[m] += h[lane] * (k1[m] + 2.0 * (k2[m] + k3[m]) + k4[m]) / 6.0
+
+
+@inline_kernel
+def energy_before(x, p):  # pragma: no cover - compiled
+    """(E_mech, E_mech + the losses so far) of x before a drift: what its energy balance compares with."""
+    mech = mechanical_energy(x, p)
+    return mech, mech + x[E_DIFFUSION] + x[E_FRICTION]
+
+
+@inline_kernel
+def lane_balanced(x, S, j, p, lane, mech, before, temperature):  # pragma: no cover - compiled
+    """Whether the drift that led to slot j of the lane array x kept its energy balance (E_mech + losses
+    constant): the residual within ENERGY_CHECK_TEMPERATURE·T + ENERGY_CHECK_RELATIVE·|E_mech| (a NaN
+    residual, RK4 having left the domain, fails)."""
+    residual = lane_mechanical_energy(x, S, j, p, lane) + x[E_DIFFUSION * S + j] + x[E_FRICTION * S + j] - before
+    return abs(residual) <= ENERGY_CHECK_TEMPERATURE * temperature + ENERGY_CHECK_RELATIVE * abs(mech)
 
 
 @kernel
@@ -222,27 +269,27 @@ def _drift_adaptive(x, p, h, rtol, atol, lane_floats, lane_ints):  # pragma: no 
 
 
 @inline_kernel
-def _drift_rk4(x, p, h, temperature, k1, k2, k3, k4, arg, backup):  # pragma: no cover - compiled
-    """The D sub-flow over h by RK4, checked by its energy balance: True if accepted; else x is as before."""
-    mech = mechanical_energy(x, p)
-    before = mech + x[E_DIFFUSION] + x[E_FRICTION]
+def _drift_rk4(x, p, hv, temperature, k1, k2, k3, k4, arg, backup):  # pragma: no cover - compiled
+    """The D sub-flow over h = hv[0] by RK4, checked by its energy balance: True if accepted; else x is as
+    before."""
+    mech, before = energy_before(x, p)
     for i in range(N_STATE):
         backup[i] = x[i]
-    _rk4(x, p, h, k1, k2, k3, k4, arg)
-    residual = mechanical_energy(x, p) + x[E_DIFFUSION] + x[E_FRICTION] - before
-    if abs(residual) <= ENERGY_CHECK_TEMPERATURE * temperature + ENERGY_CHECK_RELATIVE * abs(mech):
+    rk4_lanes(ONE_LANE, 1, x, p, hv, k1, k2, k3, k4, arg)
+    if lane_balanced(x, 1, 0, p, 0, mech, before, temperature):
         return True
-    for i in range(N_STATE):      # also a NaN residual: RK4 left the domain
+    for i in range(N_STATE):
         x[i] = backup[i]
     return False
 
 
 @inline_kernel
-def drift(x, p, h, temperature, rtol, atol, k1, k2, k3, k4, arg, backup, lane_floats, lane_ints):  # pragma: no cover
-    """The D sub-flow over h: (status, nfev, 1 if redone by DOP853 else 0)."""
-    if _drift_rk4(x, p, h, temperature, k1, k2, k3, k4, arg, backup):
+def drift(x, p, hv, temperature, rtol, atol, k1, k2, k3, k4, arg, backup, lane_floats,
+          lane_ints):  # pragma: no cover - compiled
+    """The D sub-flow over h = hv[0]: (status, nfev, 1 if redone by DOP853 else 0)."""
+    if _drift_rk4(x, p, hv, temperature, k1, k2, k3, k4, arg, backup):
         return dop853.OK, 4, 0
-    status, nfev = _drift_adaptive(x, p, h, rtol, atol, lane_floats, lane_ints)
+    status, nfev = _drift_adaptive(x, p, hv[0], rtol, atol, lane_floats, lane_ints)
     return status, 4 + nfev, 1
 
 
@@ -437,10 +484,16 @@ def _checked(x, p):  # pragma: no cover - compiled
 
 @kernel
 def amplitudes(p, h, work):  # pragma: no cover - compiled
-    """The sub-flows' amplitudes per standard normal for steps of h, into work[7] = (turn, kick):
+    """The sub-flows' amplitudes per standard normal for steps of h, into work[7] = (turn, kick)
+    (:func:`set_amplitudes`). Returns (kicking, turning): whether each channel has noise."""
+    return set_amplitudes(p, h, work[7][0], work[7][1])
+
+
+@inline_kernel
+def set_amplitudes(p, h, turn, kick):  # pragma: no cover - compiled
+    """The sub-flows' amplitudes per standard normal for steps of h, into turn and kick (3 each):
     isothermal √(T d_α h) and √(T γ_α h)/2; adiabatic √(2 d_α / C) and √(γ_α / C) (× √(ℰ h/2) in the step).
     Returns (kicking, turning): whether each channel has noise."""
-    turn, kick = work[7][0], work[7][1]
     adiabatic = is_adiabatic(p)
     for a in range(3):
         if adiabatic:
@@ -462,6 +515,49 @@ def _finished(status, ok, x, p):  # pragma: no cover - compiled
     return status
 
 
+@inline_kernel
+def start_step(x, p, key, step, adiabatic, kicking, turning, h, xi, turn, kick, sb, inv_i):  # pragma: no cover
+    """A step's normals (xi: a channel without noise draws nothing) and its first half:
+    (first half kept ℰ ≥ 0, the losses so far, the T of the drift's energy check)."""
+    if kicking and turning:
+        normals(key, step, 0, SLOTS_PER_STEP, xi)
+    elif kicking:
+        normals(key, step, KICK_FIRST, 6, xi)
+    elif turning:
+        normals(key, step, TURN_FIRST, 6, xi)
+    ok = _first_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i)
+    return ok, x[E_DIFFUSION] + x[E_FRICTION], _drift_temperature(x, p)
+
+
+@inline_kernel
+def end_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses, status, ok):  # pragma: no cover
+    """After the drift (its ``status``): the second half and the step's checks; the step's status."""
+    ok &= _second_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses)
+    return _finished(status, ok, x, p)
+
+
+@inline_kernel
+def redo_drift(x, p, q, adiabatic, turning, h, xi, turn, kick, sb, inv_i, ok, rtol, atol, lane_floats,
+               lane_ints):  # pragma: no cover - compiled
+    """A step whose RK4 drift missed its energy balance (x: after the first half, ``ok`` its flag): the drift
+    redone by DOP853 on q from the same state, then the end of the step: (status, DOP853's evaluations)."""
+    losses = x[E_DIFFUSION] + x[E_FRICTION]
+    status, evals = _drift_adaptive(x, q, h, rtol, atol, lane_floats, lane_ints)
+    return end_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses, status, ok), evals
+
+
+@inline_kernel
+def interval(t0, t1, bound, steps_left):  # pragma: no cover - compiled
+    """The equal steps from t0 to t1, each at most ``bound``: (OK, n, h); n = 0 if not t1 > t0; (MAX_STEPS, 0, 0)
+    if more than ``steps_left`` are needed (then none is taken)."""
+    if not t1 > t0:
+        return dop853.OK, 0, 0.0
+    n = step_count(t1 - t0, bound)
+    if n > steps_left:
+        return dop853.MAX_STEPS, 0, 0.0
+    return dop853.OK, n, (t1 - t0) / n
+
+
 @kernel
 def one_step(x, p, pk, h, xi, rtol, atol, turning, work):  # pragma: no cover - compiled
     """One step (isothermal or adiabatic) with normals xi, checked: (status, nfev, fallbacks).
@@ -469,15 +565,15 @@ def one_step(x, p, pk, h, xi, rtol, atol, turning, work):  # pragma: no cover - 
     ``amplitudes`` set work's amplitudes for steps of h and ``prepare`` its pk (p with d, γ × κ, the
     adiabatic drift's parameters).
     """
-    stages, lane_floats, lane_ints, _, _, sb, inv_i, amp = work
+    stages, lane_floats, lane_ints, _, _, sb, inv_i, amp, hv = work
     adiabatic = is_adiabatic(p)
     q = pk if adiabatic else p
+    hv[0] = h
     ok = _first_half(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i)
     losses = x[E_DIFFUSION] + x[E_FRICTION]
-    status, nfev, fell_back = drift(x, q, h, _drift_temperature(x, p), rtol, atol, stages[0], stages[1], stages[2],
+    status, nfev, fell_back = drift(x, q, hv, _drift_temperature(x, p), rtol, atol, stages[0], stages[1], stages[2],
                                     stages[3], stages[4], stages[5], lane_floats, lane_ints)
-    ok &= _second_half(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i, losses)
-    return _finished(status, ok, x, p), nfev, fell_back
+    return end_step(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i, losses, status, ok), nfev, fell_back
 
 
 #: _steps' status of a step whose RK4 drift missed its energy balance (x: after the first half)
@@ -485,7 +581,7 @@ REDO_DRIFT = -1
 
 
 @uncounted_kernel
-def _steps(x, p, pk, key, step, k, n, h, kicking, turning, xi, turn, kick, sb, inv_i, k1, k2, k3, k4, arg,
+def _steps(x, p, pk, key, step, k, n, hv, kicking, turning, xi, turn, kick, sb, inv_i, k1, k2, k3, k4, arg,
            backup):  # pragma: no cover - compiled
     """Steps k … n − 1 (step k's normals named by ``step``) until all are taken, one fails, or one's RK4
     drift misses its energy balance (REDO_DRIFT: x is after that step's first half, xi holds its normals).
@@ -497,19 +593,13 @@ def _steps(x, p, pk, key, step, k, n, h, kicking, turning, xi, turn, kick, sb, i
     """
     adiabatic = is_adiabatic(p)
     q = pk if adiabatic else p
+    h = hv[0]
     while k < n:
-        if kicking and turning:     # a channel without noise draws nothing
-            normals(key, step, 0, SLOTS_PER_STEP, xi)
-        elif kicking:
-            normals(key, step, KICK_FIRST, 6, xi)
-        elif turning:
-            normals(key, step, TURN_FIRST, 6, xi)
-        ok = _first_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i)
-        losses = x[E_DIFFUSION] + x[E_FRICTION]
-        if not _drift_rk4(x, q, h, _drift_temperature(x, p), k1, k2, k3, k4, arg, backup):
+        ok, losses, temperature = start_step(x, p, key, step, adiabatic, kicking, turning, h, xi, turn, kick, sb,
+                                             inv_i)
+        if not _drift_rk4(x, q, hv, temperature, k1, k2, k3, k4, arg, backup):
             return REDO_DRIFT, k, ok
-        ok &= _second_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses)
-        status = _finished(dop853.OK, ok, x, p)
+        status = end_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses, dop853.OK, ok)
         step += 1
         k += 1
         if status != dop853.OK:
@@ -525,14 +615,12 @@ def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no
     (status, next step index, steps, nfev, fallbacks, time reached); a span needing more than
     ``max_steps`` steps takes none and returns MAX_STEPS.
     """
-    if not t1 > t0:
-        return dop853.OK, step, 0, 0, 0, t0
-    n = step_count(t1 - t0, p[P_SDE_DT])
-    if n > max_steps:
-        return dop853.MAX_STEPS, step, 0, 0, 0, t0
-    h = (t1 - t0) / n
+    status, n, h = interval(t0, t1, p[P_SDE_DT], max_steps)
+    if n == 0:
+        return status, step, 0, 0, 0, t0
     kicking, turning = amplitudes(p, h, work)
-    stages, lane_floats, lane_ints, xi, pk, sb, inv_i, amp = work
+    stages, lane_floats, lane_ints, xi, pk, sb, inv_i, amp, hv = work
+    hv[0] = h
     k1, k2, k3, k4, arg, backup = stages[0], stages[1], stages[2], stages[3], stages[4], stages[5]
     turn, kick = amp[0], amp[1]
     adiabatic = is_adiabatic(p)
@@ -540,15 +628,13 @@ def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no
     fallbacks = 0
     k = 0
     while k < n:
-        status, done, ok = _steps(x, p, pk, key, step + k, k, n, h, kicking, turning, xi, turn, kick, sb, inv_i,
+        status, done, ok = _steps(x, p, pk, key, step + k, k, n, hv, kicking, turning, xi, turn, kick, sb, inv_i,
                                   k1, k2, k3, k4, arg, backup)
         nfev += 4 * (done - k)
         k = done
         if status == REDO_DRIFT:    # step k's drift, redone by DOP853 from the same state
-            losses = x[E_DIFFUSION] + x[E_FRICTION]
-            status, evals = _drift_adaptive(x, pk if adiabatic else p, h, rtol, atol, lane_floats, lane_ints)
-            ok &= _second_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses)
-            status = _finished(status, ok, x, p)
+            status, evals = redo_drift(x, p, pk if adiabatic else p, adiabatic, turning, h, xi, turn, kick, sb, inv_i,
+                                       ok, rtol, atol, lane_floats, lane_ints)
             nfev += 4 + evals
             fallbacks += 1
             k += 1

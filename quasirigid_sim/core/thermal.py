@@ -6,8 +6,9 @@ ways the project runs the model, as the deterministic core does:
 * :class:`ThermalPath`: the stochastic state of an :class:`.integrator.Integrator`
   (ℰ, the step index, the random stream), so that ``simulate`` and the node's
   incremental advances land exactly on their times at T > 0;
-* :func:`run_block` / :func:`sample_paths`: many bodies, summarised on the fly
-  (sweeps) or sampled (studies, tests);
+* :class:`ThermalLanes` / :func:`run_block` / :func:`sample_paths`: many bodies,
+  summarised on the fly (sweeps: on SIMD lanes, or one body at a time) or sampled
+  (studies, tests);
 * :func:`summary_row` / :func:`sample_thresholds`: the summary of a stored
   thermal run, with the same per-sample thresholds as the batch.
 
@@ -38,17 +39,20 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from . import dop853, sde
-from ._compiled import default_workers, inline_kernel, kernel
+from ._compiled import default_workers, inline_kernel, kernel, uncounted_kernel
 from .dop853 import SolverStatus
 from .equations import initial_state, pack_parameters
+from .lanes import FLOAT_ROWS, INT_ROWS, N_STATS, ONE_BODY, check_lanes
 from .layout import (
     N_OBSERVER,
+    N_PARAMS,
     N_STATE,
     N_SUMMARY,
     N_THERMAL_STATE,
     P_HEAT_CAPACITY,
     P_NOISE,
     P_S,
+    P_SDE_DT,
     P_TEMPERATURE,
     P_WELL,
     S_FALLBACKS,
@@ -67,7 +71,7 @@ from .layout import (
     THERMAL_ENERGY,
 )
 from .parameters import SimParameters
-from .rng import stream_key
+from .rng import SLOTS_PER_STEP, stream_key
 from .summary import (
     G_FIT_MIN,
     G_FLIP,
@@ -86,7 +90,7 @@ from .summary import (
 )
 
 _NOT_REACHED = int(TailFit.NOT_REACHED)
-#: stochastic bodies per block handed to a thread (the stochastic path has no lanes)
+#: stochastic bodies per block handed to a thread by sample_paths (one body at a time)
 BLOCK = 8
 
 
@@ -210,6 +214,234 @@ def run_block(y0, p, keys, rtol, atol, t_end, dt_out, n_samples, g, max_steps, o
     """:func:`run_body` for every row (one thread's share)."""
     for k in range(y0.shape[0]):
         run_body(y0[k], p[k].copy(), keys[k], rtol[k], atol[k], t_end, dt_out, n_samples, g, max_steps, out[k])
+
+
+# --- the batch on SIMD lanes ---------------------------------------------------------------
+#
+# S bodies in lockstep, each lane its own body, random stream, h and step count, refilled as bodies finish
+# (the plan of core/lanes.py for a fixed-step kernel). Per lane, in the scalar helpers' form on its contiguous
+# copies (state, p, observer): the step's normals and first half, the second half, the sample. Across the
+# lanes: the RK4 drift (sde.rk4_lanes, on equations.rhs_lanes) and its energy balance. A lane whose drift
+# misses the balance is redone alone by the DOP853 fallback outside the vector loop (it allocates), as
+# sde.advance redoes it outside sde._steps. Every row is thermal.run_body's, bit for bit.
+
+#: a lane's state: no body; stepping; its RK4 drift missed its energy balance (the driver redoes it); its
+#: body done (the driver writes its row)
+IDLE, STEPPING, REDO, DONE = 0, 1, 2, 3
+#: per-lane floats (rows of S): t, the interval's start, its step h, A_T of the last sample, the losses before the
+#: drift, the T of its energy check, E_mech and E_mech + losses before it, |S|, the drift kept its balance
+F_T, F_T0, F_H, F_SPREAD, F_LOSSES, F_TEMPERATURE, F_MECH, F_BEFORE, F_S_NORM, F_BALANCED = range(10)
+N_LANE_FLOATS = 10
+#: per-lane ints: the body, the lane's state, solver status, the sample stepped to, steps taken of the
+#: interval's n, the step index (it names the normals), steps, evaluations, redone drifts, kicking, turning, the
+#: step's first half kept ℰ ≥ 0
+I_BODY, I_STATE, I_STATUS, I_SAMPLE, I_K, I_N, I_STEP, I_NSTEPS, I_NFEV, I_FALLBACKS, I_KICKING, I_TURNING, \
+    I_OK = range(13)
+N_LANE_INTS = 13
+
+
+@inline_kernel
+def _plan(lane, times, g, max_steps, x, p, o, local, turn, kick, lf, li):  # pragma: no cover - compiled
+    """From the lane's sample on: the samples at its t are observed (no steps: run_body's advance to a time
+    not ahead), then the equal steps to the next sample set up (sde.advance's); DONE after the last sample or
+    at the step limit."""
+    while True:
+        i = li[I_SAMPLE, lane]
+        t = lf[F_T, lane]
+        status, n, h = sde.interval(t, times[i], p[P_SDE_DT], max_steps - li[I_NSTEPS, lane])
+        if status != dop853.OK:
+            li[I_STATUS, lane] = status
+            li[I_STATE, lane] = DONE
+            return
+        if n > 0:
+            kicking, turning = sde.set_amplitudes(p, h, turn, kick)
+            li[I_N, lane], li[I_K, lane], li[I_KICKING, lane], li[I_TURNING, lane] = n, 0, kicking, turning
+            lf[F_H, lane], lf[F_T0, lane] = h, t
+            li[I_STATE, lane] = STEPPING
+            return
+        lf[F_SPREAD, lane] = observe_thermal(o, times[i], x, sde.temperature_of(x, p), p, lf[F_S_NORM, lane], g,
+                                             local)
+        li[I_SAMPLE, lane] = i + 1
+        if i + 1 >= times.size:
+            li[I_STATE, lane] = DONE
+            return
+
+
+@inline_kernel
+def _stepped(lane, status, times, g, max_steps, x, p, o, local, turn, kick, lf, li):  # pragma: no cover - compiled
+    """A lane's step is over (its status): counted; a failure ends the body where the step ended; the
+    interval's last step lands on its sample time (sde.advance ends exactly there), and _plan goes on."""
+    li[I_STEP, lane] += 1
+    li[I_K, lane] += 1
+    li[I_NSTEPS, lane] += 1
+    li[I_NFEV, lane] += 4
+    if status != dop853.OK:
+        li[I_STATUS, lane] = status
+        lf[F_T, lane] = lf[F_T0, lane] + li[I_K, lane] * lf[F_H, lane]
+        li[I_STATE, lane] = DONE
+    elif li[I_K, lane] == li[I_N, lane]:
+        lf[F_T, lane] = times[li[I_SAMPLE, lane]]
+        _plan(lane, times, g, max_steps, x, p, o, local, turn, kick, lf, li)
+
+
+@uncounted_kernel
+def _lane_steps(tag, keys, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf,
+                li, hl):  # pragma: no cover - compiled
+    """Steps of every STEPPING lane in lockstep until a lane needs the driver (REDO or DONE) or none steps.
+
+    Without reference counting (as sde._steps): the row views and helpers inlined at IR level would
+    cost atomic increfs per lane and step.
+    """
+    S = len(tag)
+    L = hl.size           # = S, the runtime trip count of the vector loops (equations.rhs_lanes)
+    k1, k2, k3, k4, arg = K[0], K[1], K[2], K[3], K[4]
+    while True:
+        some = False
+        for lane in range(S):       # per lane: the normals, the first half, the energy before the drift
+            h = 0.0                 # a lane that does not step computes with h = 0 and is not read
+            if li[I_STATE, lane] == STEPPING:
+                some = True
+                x, p = xs[lane], ps[lane]
+                adiabatic = sde.is_adiabatic(p)
+                h = lf[F_H, lane]
+                ok, losses, temperature = sde.start_step(x, p, keys[li[I_BODY, lane]], li[I_STEP, lane], adiabatic,
+                                                         li[I_KICKING, lane] != 0, li[I_TURNING, lane] != 0, h,
+                                                         xi[lane], amp[lane, 0], amp[lane, 1], sb[lane], inv_i[lane])
+                mech, before = sde.energy_before(x, pks[lane] if adiabatic else p)
+                li[I_OK, lane] = ok
+                lf[F_LOSSES, lane], lf[F_TEMPERATURE, lane], lf[F_MECH, lane], lf[F_BEFORE, lane] = \
+                    losses, temperature, mech, before
+                for k in range(N_STATE):
+                    X[k * S + lane] = x[k]
+            hl[lane] = h
+        if not some:
+            return
+        # vector: the drift and its energy balance
+        sde.rk4_lanes(tag, L, X, PL, hl, k1, k2, k3, k4, arg)
+        balanced = lf[F_BALANCED]
+        for lane in range(L):
+            balanced[lane] = 1.0 if sde.lane_balanced(X, S, lane, PL, lane, lf[F_MECH, lane], lf[F_BEFORE, lane],
+                                                      lf[F_TEMPERATURE, lane]) else 0.0
+        event = False
+        for lane in range(S):       # per lane: the second half, the step's checks, the sample
+            if li[I_STATE, lane] != STEPPING:
+                continue
+            if balanced[lane] == 0.0:
+                li[I_STATE, lane] = REDO
+                event = True
+                continue
+            x, p = xs[lane], ps[lane]
+            for k in range(N_STATE):
+                x[k] = X[k * S + lane]
+            status = sde.end_step(x, p, sde.is_adiabatic(p), li[I_TURNING, lane] != 0, lf[F_H, lane], xi[lane],
+                                  amp[lane, 0], amp[lane, 1], sb[lane], inv_i[lane], lf[F_LOSSES, lane], dop853.OK,
+                                  li[I_OK, lane] != 0)
+            _stepped(lane, status, times, g, max_steps, x, p, os[lane], locs[lane], amp[lane, 0], amp[lane, 1], lf, li)
+            event = event or li[I_STATE, lane] != STEPPING
+        if event:
+            return
+
+
+@kernel
+def _load_lane(tag, lane, b, y0, P, times, g, max_steps, xs, ps, pks, PL, os, locs, amp, lf,
+               li):  # pragma: no cover - compiled
+    """Lane ``lane`` takes body b as run_body starts it (state, bound, κ-scaled drift parameters, observer),
+    the drift's parameters into the lane arrays; then its first samples and steps (_plan)."""
+    S = len(tag)
+    x, p = xs[lane], ps[lane]
+    p[:] = P[b]
+    start_state(y0[b], p, x)
+    sde.prepare(x, p, pks[lane])
+    init_observer(os[lane])
+    q = pks[lane] if sde.is_adiabatic(p) else p
+    for k in range(N_PARAMS):
+        PL[k * S + lane] = q[k]
+    lf[F_T, lane], lf[F_SPREAD, lane], lf[F_S_NORM, lane] = 0.0, 0.0, angular_momentum_norm(p, 1, 0)
+    li[I_BODY, lane], li[I_STATUS, lane], li[I_SAMPLE, lane], li[I_STEP, lane] = b, dop853.OK, 0, 0
+    li[I_NSTEPS, lane], li[I_NFEV, lane], li[I_FALLBACKS, lane] = 0, 0, 0
+    _plan(lane, times, g, max_steps, x, p, os[lane], locs[lane], amp[lane, 0], amp[lane, 1], lf, li)
+
+
+@kernel
+def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, out,
+                  drain):  # pragma: no cover - compiled
+    """Run the bodies ``queue`` (indices into y0, P, keys, rtol, atol) on the S = len(tag) lanes of the
+    workspace ``ws`` (ThermalLanes.arrays), their rows into ``out``. Returns how many it took, when the
+    queue is used up and a lane wants a body (``drain`` False: the lanes keep their bodies for the next call)
+    or when no lane has a body."""
+    xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl, lane_floats, lane_ints, finished = ws
+    taken = 0
+    while True:
+        wants = False
+        stepping = False
+        for lane in range(len(tag)):
+            if li[I_STATE, lane] == REDO:   # step's drift, redone by DOP853 from the state after its first half
+                b = li[I_BODY, lane]
+                x, p = xs[lane], ps[lane]
+                adiabatic = sde.is_adiabatic(p)
+                status, evals = sde.redo_drift(x, p, pks[lane] if adiabatic else p, adiabatic, li[I_TURNING, lane] != 0,
+                                               lf[F_H, lane], xi[lane], amp[lane, 0], amp[lane, 1], sb[lane],
+                                               inv_i[lane], li[I_OK, lane] != 0, rtol[b], atol[b], lane_floats,
+                                               lane_ints)
+                li[I_NFEV, lane] += evals
+                li[I_FALLBACKS, lane] += 1
+                li[I_STATE, lane] = STEPPING
+                _stepped(lane, status, times, g, max_steps, x, p, os[lane], locs[lane], amp[lane, 0], amp[lane, 1],
+                         lf, li)
+            while True:
+                state = li[I_STATE, lane]
+                if state == DONE:
+                    b = li[I_BODY, lane]
+                    x, p = xs[lane], ps[lane]
+                    finish_thermal(os[lane], lf[F_T, lane], x[:N_STATE], sde.temperature_of(x, p), p, locs[lane],
+                                   lf[F_SPREAD, lane], li[I_STATUS, lane], li[I_NSTEPS, lane], li[I_NFEV, lane],
+                                   li[I_FALLBACKS, lane], out[b])
+                    li[I_STATE, lane] = IDLE
+                    finished[0] += 1
+                elif state == IDLE and taken < queue.size:
+                    _load_lane(tag, lane, queue[taken], y0, P, times, g, max_steps, xs, ps, pks, PL, os, locs, amp,
+                               lf, li)
+                    taken += 1
+                else:
+                    break
+            wants = wants or li[I_STATE, lane] == IDLE
+            stepping = stepping or li[I_STATE, lane] == STEPPING
+        if (wants and not drain) or not stepping:
+            return taken
+        _lane_steps(tag, keys, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl)
+
+
+class ThermalLanes:
+    """A workspace of ``count`` lanes for the thermal batch (:func:`advance_lanes`).
+
+    Per lane its body's contiguous copies (extended state, p, p with d, γ × κ, observer, thresholds: the
+    scalar helpers' form), the drift's lane arrays [row·S + lane] (state, parameters, RK4 stages), and the
+    lane's numbers (F_*, I_*); one DOP853 workspace for the redone drifts.
+    """
+
+    def __init__(self, count: int, n_settings: int) -> None:
+        check_lanes("lanes", count)
+        S = count
+        self.tag = (0,) * count
+        self.arrays = (np.zeros((S, N_THERMAL_STATE)), np.zeros((S, N_PARAMS)), np.zeros((S, N_PARAMS)),
+                       np.zeros(N_STATE * S), np.zeros(N_PARAMS * S), np.zeros((5, N_STATE * S)),
+                       np.zeros((S, SLOTS_PER_STEP)), np.zeros((S, 2, 3)), np.zeros((S, 3)), np.zeros((S, 3)),
+                       np.zeros((S, N_OBSERVER)), np.zeros((S, n_settings)), np.zeros((N_LANE_FLOATS, S)),
+                       np.zeros((N_LANE_INTS, S), np.int64), np.zeros(S), np.zeros(FLOAT_ROWS + ONE_BODY),
+                       np.zeros(INT_ROWS + N_STATS, np.int64), np.zeros(1, np.int64))
+        self.finished = self.arrays[-1]
+
+    @property
+    def count(self) -> int:
+        """S, the number of lanes."""
+        return len(self.tag)
+
+    def advance_batch(self, y0: np.ndarray, packed: np.ndarray, keys: np.ndarray, rtol: np.ndarray,
+                      atol: np.ndarray, queue: np.ndarray, times: np.ndarray, settings: np.ndarray, max_steps: int,
+                      out: np.ndarray, drain: bool) -> int:
+        """Run the bodies ``queue`` on the lanes (see advance_lanes); returns how many it took."""
+        return advance_lanes(self.tag, self.arrays, y0, packed, keys, rtol, atol, queue, times, settings, max_steps,
+                             out, drain)
 
 
 @kernel
