@@ -6,6 +6,9 @@
 * Paths per second on all cores: run_batch of BODIES bodies, t_end 300, summaries every DT_OUT, at the
   step that gives 1 % error in the means of the presets (docs/physics.md: 0.1), with the evaluations
   per path; and the parallel efficiency of 2 workers against 1 (wall time, best of rounds).
+* Lanes against the scalar thermal batch: paths per CPU-second of run_batch(workers=1) on the thermal lanes
+  and of the scalar path (batch.run_thermal_scalar: thermal.run_block, one body at a time), LANE_BODIES
+  bodies of each preset at h = STEP and COST_STEP, interleaved rounds, the rows compared bit for bit.
 
     .venv/bin/python benchmarks/bench_thermal.py [ROUNDS]
 """
@@ -20,8 +23,9 @@ import numpy as np
 
 from quasirigid_sim import SimParameters, simulate
 from quasirigid_sim.core import rng, sde
-from quasirigid_sim.core.batch import Bodies, run_batch
+from quasirigid_sim.core.batch import Bodies, run_batch, run_thermal_scalar
 from quasirigid_sim.core.equations import initial_state, pack_parameters
+from quasirigid_sim.core.lanes import lane_count
 from quasirigid_sim.core.layout import N_THERMAL_STATE, SUMMARY
 from quasirigid_sim.core.thermal import start_state
 
@@ -36,6 +40,7 @@ DETERMINISTIC = SimParameters()                                             # ca
 ISOTHERMAL = SimParameters(temperature=0.01, sde_dt=STEP)
 ADIABATIC = SimParameters(temperature=0.01, thermal="adiabatic", heat_capacity=50.0, sde_dt=STEP)
 COST_STEP = 0.05      # the per-evaluation comparison at the default step of the presets (no fallbacks)
+LANE_BODIES = 128
 
 
 def _path(params: SimParameters):
@@ -117,6 +122,39 @@ def throughput() -> None:
               f"per path {steps:.0f} steps, {evaluations:.0f} evaluations, {fallbacks:.2f} redone drifts")
 
 
+def lanes_against_scalar() -> None:
+    cases = {f"{name} h = {step}": params.replace(sde_dt=step) for step in (STEP, COST_STEP)
+             for name, params in (("isothermal", ISOTHERMAL), ("adiabatic", ADIABATIC))}
+    bodies = {name: Bodies.from_parameters([params] * LANE_BODIES) for name, params in cases.items()}
+    for batch in bodies.values():                                  # compile / load outside the clock
+        run_batch(batch.subset(np.arange(2)), 1.0, 1.0, workers=1)
+        run_thermal_scalar(batch.subset(np.arange(2)), 1.0, 1.0)
+    rounds = max(3, ROUNDS // 2)
+    cpu = {(name, kind): [] for name in cases for kind in ("lanes", "scalar")}
+    same = dict.fromkeys(cases, True)
+    load = os.getloadavg()
+    for _ in range(rounds):
+        for name, batch in bodies.items():
+            c0 = time.process_time()
+            lanes = run_batch(batch, T_END, DT_OUT, workers=1)
+            c1 = time.process_time()
+            scalar = run_thermal_scalar(batch, T_END, DT_OUT)
+            c2 = time.process_time()
+            cpu[name, "lanes"].append(c1 - c0)
+            cpu[name, "scalar"].append(c2 - c1)
+            same[name] &= bool(np.array_equal(lanes, scalar, equal_nan=True))
+    print(f"\nthermal lanes against the scalar thermal batch: paths per CPU-second, run_batch(workers=1) on "
+          f"{lane_count()} lanes vs batch.run_thermal_scalar, {LANE_BODIES} bodies, t_end {T_END:g}, summaries every "
+          f"{DT_OUT}; load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} before; median [min, max] of {rounds} "
+          f"interleaved rounds:")
+    for name in cases:
+        lanes, scalar = np.array(cpu[name, "lanes"]), np.array(cpu[name, "scalar"])
+        ratios = scalar / lanes
+        print(f"  {name:24s}: lanes {LANE_BODIES / np.median(lanes):7.1f}, scalar {LANE_BODIES / np.median(scalar):6.1f} "
+              f"paths per CPU-s: {np.median(ratios):.2f}× [{ratios.min():.2f}, {ratios.max():.2f}]; rows "
+              f"{'bit-identical' if same[name] else 'DIFFER'}")
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("rounds", nargs="?", type=int, default=ROUNDS, help=f"interleaved rounds (default {ROUNDS})")
@@ -124,4 +162,5 @@ if __name__ == "__main__":
     if ROUNDS < 1:
         parser.error(f"argument rounds: an integer ≥ 1, not {ROUNDS}")
     step_costs()
+    lanes_against_scalar()
     throughput()
