@@ -1,18 +1,25 @@
 """Is the lane kernels' hot loop vectorized? A census of packed-double instructions in numba's assembly.
 
-    .venv/bin/python scripts/check_vectorized.py [LANES]      (default: this CPU's lane count)
+    .venv/bin/python scripts/check_vectorized.py [LANES] [--timing]   (default: this CPU's lane count)
 
 numba's ``kernel.inspect_asm(signature)`` gives the machine code of a compiled
 specialisation, but code loaded from numba's disk cache cannot be inspected: the
 script re-runs itself with an empty, temporary NUMBA_CACHE_DIR and compiles the
-DOP853 lane kernels (core/dop853.py, rhs_lanes) and the observer's rounds
-(core/lanes.py) for LANES lanes. Per kernel it counts the packed (…pd) arithmetic
+DOP853 lane kernels (core/dop853.py, rhs_lanes), the observer's rounds
+(core/lanes.py) and the thermal lanes' vector parts (the RK4 drift with its
+energy balance, core/thermal.py; the step's normals, Philox and the ziggurat's
+rectangles, core/rng.py) for LANES lanes. Per kernel it counts the packed (…pd) arithmetic
 per register width (xmm: 2 doubles, ymm: 4, zmm: 8) against the scalar (…sd)
 forms, and fails (exit 1) unless every hot kernel has packed multiplies and adds
 on ymm or zmm (the rhs and the observer's also packed divisions and square
 roots), or if any FMA (vfmadd…) was contracted: bit identity with the
 scalar algorithm needs a·b + c rounded twice. The …sd that remain are the scalar
 remainder loops and the per-lane parts.
+
+A packed loop runs only for as many lanes as one pass of it takes (its vector
+width times LLVM's interleave count): the census shows that it exists, not that
+S lanes enter it. ``--timing`` prints the time per lane of rhs_lanes at S, S/2 and
+2S: a per-lane time that falls at 2S means the S lanes ran the scalar remainder.
 
 LLVM's tuning for AVX-512 CPUs (e.g. "rocketlake") prefers 256-bit vectors; to see
 zmm, set NUMBA_CPU_FEATURES to the host's features plus ",-prefer-256-bit".
@@ -26,7 +33,8 @@ import sys
 import tempfile
 from collections import Counter
 
-ARITH = ("vmulpd", "vaddpd", "vsubpd", "vdivpd", "vsqrtpd", "vmulsd", "vaddsd", "vsubsd", "vdivsd", "vsqrtsd")
+ARITH = ("vmulpd", "vaddpd", "vsubpd", "vdivpd", "vsqrtpd", "vmulsd", "vaddsd", "vsubsd", "vdivsd", "vsqrtsd",
+         "vpmuludq")
 #: kernel: packed operations it must have on ymm or zmm
 HOT = {
     "rhs_lanes": ("vmulpd", "vaddpd", "vdivpd", "vsqrtpd"),
@@ -39,6 +47,9 @@ HOT = {
     # the observer's per-sample arithmetic (summary.sample_geometry) over a round's lanes / a lane's samples
     "_observe_round": ("vmulpd", "vdivpd", "vsqrtpd"),
     "_observe_points": ("vmulpd", "vdivpd", "vsqrtpd"),
+    # the thermal lanes: RK4 over rhs_lanes and the energy balance; Philox's 32 × 32-bit products, the rectangles
+    "_drift_lanes": ("vmulpd", "vaddpd", "vdivpd", "vsqrtpd"),
+    "lane_normals": ("vpmuludq", "vmulpd"),
 }
 
 
@@ -63,7 +74,7 @@ def compile_kernels(lanes: int) -> dict:
     import numpy as np
 
     from quasirigid_sim import SimParameters
-    from quasirigid_sim.core import dop853
+    from quasirigid_sim.core import dop853, rng, thermal
     from quasirigid_sim.core import lanes as lane_kernels
     from quasirigid_sim.core.equations import initial_state, pack_parameters, rhs_lanes
     from quasirigid_sim.core.lanes import AUX_TERMS, N_OBSERVED, Lanes
@@ -90,16 +101,55 @@ def compile_kernels(lanes: int) -> dict:
     w.due[:] = 1
     lane_kernels._observe_round(w.tag, L, w.o, w.ts, w.sample, w.p, w.s_norm, g, w.due, 0.5, terms)
     lane_kernels._observe_points(w.tag, w.o, 0, w.ts, S, w.sample, w.p, 1.0, g, 0.5, terms)
+    lf = np.ones((thermal.N_LANE_FLOATS, S))
+    thermal._drift_lanes(w.tag, L, w.y, w.p, np.full(S, 0.01), w.K[:5], lf)
+    first, last = np.zeros(S, np.int64), np.full(S, rng.SLOTS_PER_STEP, np.int64)
+    rng.lane_normals(w.tag, L, np.zeros(4 * S, np.uint64), np.arange(S), first, last, w.aux[:rng.SLOTS_PER_STEP * S],
+                     np.zeros(rng.SLOTS_PER_STEP * S))
     homes = {"rhs_lanes": rhs_lanes, "_observe_round": lane_kernels._observe_round,
-             "_observe_points": lane_kernels._observe_points}
+             "_observe_points": lane_kernels._observe_points, "_drift_lanes": thermal._drift_lanes,
+             "lane_normals": rng.lane_normals}
     return {name: homes.get(name) or getattr(dop853, name) for name in HOT}
+
+
+def rhs_timing(lanes: int) -> None:
+    """Nanoseconds per lane of rhs_lanes at S/2, S and 2S lanes (CPU time of a compiled loop, best of 5)."""
+    import time
+
+    import numba
+    import numpy as np
+
+    from quasirigid_sim import SimParameters
+    from quasirigid_sim.core.equations import initial_state, pack_parameters, rhs_lanes
+    from quasirigid_sim.core.layout import N_STATE
+
+    @numba.njit
+    def calls(n, tag, y, p, out):
+        for _ in range(n):
+            rhs_lanes(tag, len(tag), y, p, out)
+
+    params = SimParameters()
+    for count in sorted({max(1, lanes // 2), lanes, 2 * lanes}):
+        tag = (0,) * count
+        y = np.repeat(initial_state(params)[:, None], count, axis=1).ravel()
+        p = np.repeat(pack_parameters(params)[:, None], count, axis=1).ravel()
+        out = np.empty(N_STATE * count)
+        calls(1, tag, y, p, out)
+        best = np.inf
+        for _ in range(5):
+            t0 = time.process_time()
+            calls(100_000, tag, y, p, out)
+            best = min(best, (time.process_time() - t0) / 100_000)
+        print(f"  rhs_lanes at S = {count:2d}: {best / count * 1e9:6.1f} ns per lane")
 
 
 def main() -> int:
     """Compile, count, print; 0 if vectorized without FMA."""
     from quasirigid_sim.core.lanes import lane_count
 
-    lanes = int(sys.argv[1]) if len(sys.argv) > 1 else lane_count()
+    timing = "--timing" in sys.argv
+    args = [a for a in sys.argv[1:] if a != "--timing"]
+    lanes = int(args[0]) if args else lane_count()
     kernels = compile_kernels(lanes)
     features = os.environ.get("NUMBA_CPU_FEATURES")
     print(f"lanes S = {lanes}; NUMBA_CPU_FEATURES {'= ' + features if features else 'not set (host)'}")
@@ -107,13 +157,15 @@ def main() -> int:
     for name, needed in HOT.items():
         fn = kernels[name]
         counts = sum((census(fn.inspect_asm(sig)) for sig in fn.signatures), Counter())
-        packed = {k: v for k, v in sorted(counts.items()) if "pd " in k}
+        packed = {k: v for k, v in sorted(counts.items()) if "pd " in k or k.startswith("vpmuludq")}
         scalar = sum(v for k, v in counts.items() if "sd " in k)
         missing = [op for op in needed if counts[f"{op} ymm"] + counts[f"{op} zmm"] == 0]
         ok &= not missing and counts["fma"] == 0
         print(f"  {name:18s} packed {packed}; scalar …sd {scalar}; fma {counts['fma']}"
               + (f"   MISSING packed {missing}" if missing else ""))
     print("VECTORIZED, no FMA" if ok else "NOT VECTORIZED (or FMA contracted)")
+    if timing:
+        rhs_timing(lanes)
     return 0 if ok else 1
 
 

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from ._compiled import inline_kernel, kernel
+from ._compiled import inline_kernel, kernel, uncounted_kernel
 from .layout import REPLICA_LIMIT, STREAM_LIMIT
 
 _M0 = np.uint64(0xD2511F53)
@@ -134,13 +134,32 @@ def _rejected(value, layer, key0, key1, c0, c1, stream, high, slot):  # pragma: 
 
 
 @inline_kernel
-def _normal(word, key0, key1, c0, c1, stream, high, slot):  # pragma: no cover - compiled
+def _rectangle(word):  # pragma: no cover - compiled
+    """(value, layer, inside) of the ziggurat draw of a word: inside its layer's rectangle (98.9 % of draws),
+    the normal is value·W[layer]; else _rejected completes it."""
     w = _signed(word)
     layer = w & 127
     value = w >> 7
-    if abs(value) < ZIGGURAT_K[layer]:
-        return value * ZIGGURAT_W[layer]       # the rectangles: 98.9 % of draws
+    return value, layer, abs(value) < ZIGGURAT_K[layer]
+
+
+@inline_kernel
+def _normal(word, key0, key1, c0, c1, stream, high, slot):  # pragma: no cover - compiled
+    value, layer, inside = _rectangle(word)
+    if inside:
+        return value * ZIGGURAT_W[layer]
     return _rejected(value, layer, key0, key1, c0, c1, stream, high, slot)
+
+
+@inline_kernel
+def _counter(keys, S, lane, step):  # pragma: no cover - compiled
+    """(key0, key1, stream, high, c0, c1) of a step: Philox's key and counter words. ``keys`` holds lane
+    ``lane``'s stream key (seed low 32 bits, seed high 32 bits, stream, replica; uint64) at keys[w·S + lane]
+    (S = 1: a stream key). Every word holds 32 bits (stream_key_rows): the masks change no value and tell
+    LLVM that the Philox products are 32 × 32 bits (packed vpmuludq across lanes)."""
+    s = np.uint64(step)
+    return (keys[lane] & _MASK, keys[S + lane] & _MASK, keys[2 * S + lane] & _MASK,
+            (keys[3 * S + lane] << np.uint64(16)) & _MASK, s & _MASK, s >> _SHIFT)
 
 
 @inline_kernel
@@ -150,10 +169,7 @@ def normals(stream_key, step, first, count, out):  # pragma: no cover - compiled
     ``stream_key`` is (seed low 32 bits, seed high 32 bits, stream, replica) as uint64. A
     slot's number does not depend on which other slots are drawn.
     """
-    key0, key1, stream = stream_key[0], stream_key[1], stream_key[2]
-    high = stream_key[3] << np.uint64(16)
-    s = np.uint64(step)
-    c0, c1 = s & _MASK, s >> _SHIFT
+    key0, key1, stream, high, c0, c1 = _counter(stream_key, 1, 0, step)
     last = first + count
     block = first // 4
     while 4 * block < last:
@@ -168,6 +184,43 @@ def normals(stream_key, step, first, count, out):  # pragma: no cover - compiled
         if first <= j + 3 < last:
             out[j + 3] = _normal(x3, key0, key1, c0, c1, stream, high, j + 3)
         block += 1
+
+
+@inline_kernel
+def _lane_draw(out, pending, S, lane, slot, word, first, last):  # pragma: no cover - compiled
+    """Slot ``slot`` of lane ``lane`` from its word if first ≤ slot < last: the rectangle's normal, and
+    pending = 1 if the draw fell outside it (branch-free: the loop over lanes stays vectorized)."""
+    value, layer, inside = _rectangle(word)
+    wanted = first <= slot and slot < last
+    m = slot * S + lane
+    out[m] = value * ZIGGURAT_W[layer] if wanted else out[m]
+    pending[m] = 1.0 if wanted and not inside else 0.0
+
+
+@uncounted_kernel
+def lane_normals(tag, L, keys, steps, first, last, out, pending):  # pragma: no cover - compiled
+    """:func:`normals` of every lane l < L across the lanes: slots first[l] ≤ j < last[l] of step steps[l] of
+    the stream keys[w·S + l] into out[j·S + l] (S = len(tag); L the runtime trip count, as rhs_lanes), the
+    Philox blocks and the rectangles vectorized; a draw outside its rectangle (1.1 %) sets pending[j·S + l]
+    and is completed by :func:`slot_normal` (scalar). A lane's numbers do not depend on its neighbours."""
+    S = len(tag)
+    for block in range(SLOTS_PER_STEP // 4):
+        for lane in range(L):
+            key0, key1, stream, high, c0, c1 = _counter(keys, S, lane, steps[lane])
+            x0, x1, x2, x3 = philox(c0, c1, stream, high | np.uint64(block), key0, key1)
+            lo, hi = first[lane], last[lane]
+            _lane_draw(out, pending, S, lane, 4 * block, x0, lo, hi)
+            _lane_draw(out, pending, S, lane, 4 * block + 1, x1, lo, hi)
+            _lane_draw(out, pending, S, lane, 4 * block + 2, x2, lo, hi)
+            _lane_draw(out, pending, S, lane, 4 * block + 3, x3, lo, hi)
+
+
+@kernel
+def slot_normal(keys, S, lane, step, slot):  # pragma: no cover - compiled
+    """The normal of one slot of a step (lane ``lane`` of keys[w·S + lane]): what :func:`normals` draws there."""
+    key0, key1, stream, high, c0, c1 = _counter(keys, S, lane, step)
+    words = philox(c0, c1, stream, high | np.uint64(slot // 4), key0, key1)
+    return _normal(words[slot % 4], key0, key1, c0, c1, stream, high, slot)
 
 
 @kernel

@@ -230,10 +230,11 @@ def rk4_lanes(tag, L, x, p, h, k1, k2, k3, k4, arg):  # pragma: no cover - compi
 
 
 @inline_kernel
-def energy_before(x, p):  # pragma: no cover - compiled
-    """(E_mech, E_mech + the losses so far) of x before a drift: what its energy balance compares with."""
-    mech = mechanical_energy(x, p)
-    return mech, mech + x[E_DIFFUSION] + x[E_FRICTION]
+def lane_energy_before(x, S, j, p, lane):  # pragma: no cover - compiled
+    """(E_mech, E_mech + the losses so far) of slot j of the lane array x before a drift: what its energy
+    balance compares with."""
+    mech = lane_mechanical_energy(x, S, j, p, lane)
+    return mech, mech + x[E_DIFFUSION * S + j] + x[E_FRICTION * S + j]
 
 
 @inline_kernel
@@ -272,7 +273,7 @@ def _drift_adaptive(x, p, h, rtol, atol, lane_floats, lane_ints):  # pragma: no 
 def _drift_rk4(x, p, hv, temperature, k1, k2, k3, k4, arg, backup):  # pragma: no cover - compiled
     """The D sub-flow over h = hv[0] by RK4, checked by its energy balance: True if accepted; else x is as
     before."""
-    mech, before = energy_before(x, p)
+    mech, before = lane_energy_before(x, 1, 0, p, 0)
     for i in range(N_STATE):
         backup[i] = x[i]
     rk4_lanes(ONE_LANE, 1, x, p, hv, k1, k2, k3, k4, arg)
@@ -516,15 +517,29 @@ def _finished(status, ok, x, p):  # pragma: no cover - compiled
 
 
 @inline_kernel
-def start_step(x, p, key, step, adiabatic, kicking, turning, h, xi, turn, kick, sb, inv_i):  # pragma: no cover
-    """A step's normals (xi: a channel without noise draws nothing) and its first half:
-    (first half kept ℰ ≥ 0, the losses so far, the T of the drift's energy check)."""
+def drawn_slots(kicking, turning):  # pragma: no cover - compiled
+    """(first, count) of the slots of a step's normals a body draws: a channel without noise draws nothing."""
     if kicking and turning:
-        normals(key, step, 0, SLOTS_PER_STEP, xi)
-    elif kicking:
-        normals(key, step, KICK_FIRST, 6, xi)
-    elif turning:
-        normals(key, step, TURN_FIRST, 6, xi)
+        return 0, SLOTS_PER_STEP
+    if kicking:
+        return KICK_FIRST, 6
+    if turning:
+        return TURN_FIRST, 6
+    return 0, 0
+
+
+@inline_kernel
+def start_step(x, p, key, step, adiabatic, kicking, turning, h, xi, turn, kick, sb, inv_i):  # pragma: no cover
+    """A step's normals (into xi) and its first half: :func:`begin_step`."""
+    first, count = drawn_slots(kicking, turning)
+    normals(key, step, first, count, xi)
+    return begin_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i)
+
+
+@inline_kernel
+def begin_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i):  # pragma: no cover - compiled
+    """A step's first half with its normals xi: (first half kept ℰ ≥ 0, the losses so far, the T of the
+    drift's energy check)."""
     ok = _first_half(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i)
     return ok, x[E_DIFFUSION] + x[E_FRICTION], _drift_temperature(x, p)
 

@@ -38,7 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from . import dop853, sde
+from . import dop853, rng, sde
 from ._compiled import default_workers, inline_kernel, kernel, uncounted_kernel
 from .dop853 import SolverStatus
 from .equations import initial_state, pack_parameters
@@ -234,10 +234,10 @@ F_T, F_T0, F_H, F_SPREAD, F_LOSSES, F_TEMPERATURE, F_MECH, F_BEFORE, F_S_NORM, F
 N_LANE_FLOATS = 10
 #: per-lane ints: the body, the lane's state, solver status, the sample stepped to, steps taken of the
 #: interval's n, the step index (it names the normals), steps, evaluations, redone drifts, kicking, turning, the
-#: step's first half kept ℰ ≥ 0
+#: step's first half kept ℰ ≥ 0, the slots of the step's normals (first, last + 1)
 I_BODY, I_STATE, I_STATUS, I_SAMPLE, I_K, I_N, I_STEP, I_NSTEPS, I_NFEV, I_FALLBACKS, I_KICKING, I_TURNING, \
-    I_OK = range(13)
-N_LANE_INTS = 13
+    I_OK, I_FIRST, I_LAST = range(15)
+N_LANE_INTS = 15
 
 
 @inline_kernel
@@ -285,8 +285,23 @@ def _stepped(lane, status, times, g, max_steps, x, p, o, local, turn, kick, lf, 
 
 
 @uncounted_kernel
-def _lane_steps(tag, keys, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf,
-                li, hl):  # pragma: no cover - compiled
+def _drift_lanes(tag, L, X, PL, hl, K, lf):  # pragma: no cover - compiled
+    """The RK4 drift of every lane l < L by hl[l] (sde.rk4_lanes) and whether it kept its energy balance
+    (into lf[F_BALANCED]; the T of its check in lf[F_TEMPERATURE]): vector over the lanes
+    (scripts/check_vectorized.py)."""
+    S = len(tag)
+    mech, before, temperature, balanced = lf[F_MECH], lf[F_BEFORE], lf[F_TEMPERATURE], lf[F_BALANCED]
+    for lane in range(L):
+        mech[lane], before[lane] = sde.lane_energy_before(X, S, lane, PL, lane)
+    sde.rk4_lanes(tag, L, X, PL, hl, K[0], K[1], K[2], K[3], K[4])
+    for lane in range(L):
+        balanced[lane] = 1.0 if sde.lane_balanced(X, S, lane, PL, lane, mech[lane], before[lane],
+                                                  temperature[lane]) else 0.0
+
+
+@uncounted_kernel
+def _lane_steps(tag, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf,
+                li, hl, kl, xl, pending):  # pragma: no cover - compiled
     """Steps of every STEPPING lane in lockstep until a lane needs the driver (REDO or DONE) or none steps.
 
     Without reference counting (as sde._steps): the row views and helpers inlined at IR level would
@@ -294,34 +309,35 @@ def _lane_steps(tag, keys, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, 
     """
     S = len(tag)
     L = hl.size           # = S, the runtime trip count of the vector loops (equations.rhs_lanes)
-    k1, k2, k3, k4, arg = K[0], K[1], K[2], K[3], K[4]
     while True:
         some = False
-        for lane in range(S):       # per lane: the normals, the first half, the energy before the drift
+        for lane in range(S):       # the slots each lane draws (none if it does not step)
+            first, count = sde.drawn_slots(li[I_KICKING, lane] != 0, li[I_TURNING, lane] != 0)
+            if li[I_STATE, lane] != STEPPING:
+                first, count = 0, 0
+            li[I_FIRST, lane], li[I_LAST, lane] = first, first + count
+            some = some or li[I_STATE, lane] == STEPPING
+        if not some:
+            return
+        rng.lane_normals(tag, L, kl, li[I_STEP], li[I_FIRST], li[I_LAST], xl, pending)
+        for lane in range(S):       # per lane: its normals, the first half, the energy before the drift
             h = 0.0                 # a lane that does not step computes with h = 0 and is not read
             if li[I_STATE, lane] == STEPPING:
-                some = True
                 x, p = xs[lane], ps[lane]
+                for j in range(li[I_FIRST, lane], li[I_LAST, lane]):
+                    m = j * S + lane
+                    xi[lane, j] = xl[m] if pending[m] == 0.0 else rng.slot_normal(kl, S, lane, li[I_STEP, lane], j)
                 adiabatic = sde.is_adiabatic(p)
                 h = lf[F_H, lane]
-                ok, losses, temperature = sde.start_step(x, p, keys[li[I_BODY, lane]], li[I_STEP, lane], adiabatic,
-                                                         li[I_KICKING, lane] != 0, li[I_TURNING, lane] != 0, h,
-                                                         xi[lane], amp[lane, 0], amp[lane, 1], sb[lane], inv_i[lane])
-                mech, before = sde.energy_before(x, pks[lane] if adiabatic else p)
+                ok, losses, temperature = sde.begin_step(x, p, adiabatic, li[I_TURNING, lane] != 0, h, xi[lane],
+                                                         amp[lane, 0], amp[lane, 1], sb[lane], inv_i[lane])
                 li[I_OK, lane] = ok
-                lf[F_LOSSES, lane], lf[F_TEMPERATURE, lane], lf[F_MECH, lane], lf[F_BEFORE, lane] = \
-                    losses, temperature, mech, before
+                lf[F_LOSSES, lane], lf[F_TEMPERATURE, lane] = losses, temperature
                 for k in range(N_STATE):
                     X[k * S + lane] = x[k]
             hl[lane] = h
-        if not some:
-            return
-        # vector: the drift and its energy balance
-        sde.rk4_lanes(tag, L, X, PL, hl, k1, k2, k3, k4, arg)
+        _drift_lanes(tag, L, X, PL, hl, K, lf)
         balanced = lf[F_BALANCED]
-        for lane in range(L):
-            balanced[lane] = 1.0 if sde.lane_balanced(X, S, lane, PL, lane, lf[F_MECH, lane], lf[F_BEFORE, lane],
-                                                      lf[F_TEMPERATURE, lane]) else 0.0
         event = False
         for lane in range(S):       # per lane: the second half, the step's checks, the sample
             if li[I_STATE, lane] != STEPPING:
@@ -343,7 +359,7 @@ def _lane_steps(tag, keys, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, 
 
 
 @kernel
-def _load_lane(tag, lane, b, y0, P, times, g, max_steps, xs, ps, pks, PL, os, locs, amp, lf,
+def _load_lane(tag, lane, b, y0, P, keys, times, g, max_steps, xs, ps, pks, PL, xi, kl, os, locs, amp, lf,
                li):  # pragma: no cover - compiled
     """Lane ``lane`` takes body b as run_body starts it (state, bound, κ-scaled drift parameters, observer),
     the drift's parameters into the lane arrays; then its first samples and steps (_plan)."""
@@ -356,6 +372,9 @@ def _load_lane(tag, lane, b, y0, P, times, g, max_steps, xs, ps, pks, PL, os, lo
     q = pks[lane] if sde.is_adiabatic(p) else p
     for k in range(N_PARAMS):
         PL[k * S + lane] = q[k]
+    for w in range(4):
+        kl[w * S + lane] = keys[b, w]
+    xi[lane, :] = 0.0           # as run_body's fresh workspace: the slots a body does not draw stay 0
     lf[F_T, lane], lf[F_SPREAD, lane], lf[F_S_NORM, lane] = 0.0, 0.0, angular_momentum_norm(p, 1, 0)
     li[I_BODY, lane], li[I_STATUS, lane], li[I_SAMPLE, lane], li[I_STEP, lane] = b, dop853.OK, 0, 0
     li[I_NSTEPS, lane], li[I_NFEV, lane], li[I_FALLBACKS, lane] = 0, 0, 0
@@ -369,7 +388,8 @@ def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, 
     workspace ``ws`` (ThermalLanes.arrays), their rows into ``out``. Returns how many it took, when the
     queue is used up and a lane wants a body (``drain`` False: the lanes keep their bodies for the next call)
     or when no lane has a body."""
-    xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl, lane_floats, lane_ints, finished = ws
+    xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl, kl, xl, pending, lane_floats, lane_ints, \
+        finished = ws
     taken = 0
     while True:
         wants = False
@@ -399,8 +419,8 @@ def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, 
                     li[I_STATE, lane] = IDLE
                     finished[0] += 1
                 elif state == IDLE and taken < queue.size:
-                    _load_lane(tag, lane, queue[taken], y0, P, times, g, max_steps, xs, ps, pks, PL, os, locs, amp,
-                               lf, li)
+                    _load_lane(tag, lane, queue[taken], y0, P, keys, times, g, max_steps, xs, ps, pks, PL, xi, kl, os,
+                               locs, amp, lf, li)
                     taken += 1
                 else:
                     break
@@ -408,7 +428,8 @@ def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, 
             stepping = stepping or li[I_STATE, lane] == STEPPING
         if (wants and not drain) or not stepping:
             return taken
-        _lane_steps(tag, keys, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl)
+        _lane_steps(tag, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl,
+                    kl, xl, pending)
 
 
 class ThermalLanes:
@@ -427,7 +448,8 @@ class ThermalLanes:
                        np.zeros(N_STATE * S), np.zeros(N_PARAMS * S), np.zeros((5, N_STATE * S)),
                        np.zeros((S, SLOTS_PER_STEP)), np.zeros((S, 2, 3)), np.zeros((S, 3)), np.zeros((S, 3)),
                        np.zeros((S, N_OBSERVER)), np.zeros((S, n_settings)), np.zeros((N_LANE_FLOATS, S)),
-                       np.zeros((N_LANE_INTS, S), np.int64), np.zeros(S), np.zeros(FLOAT_ROWS + ONE_BODY),
+                       np.zeros((N_LANE_INTS, S), np.int64), np.zeros(S), np.zeros(4 * S, np.uint64),
+                       np.zeros(SLOTS_PER_STEP * S), np.zeros(SLOTS_PER_STEP * S), np.zeros(FLOAT_ROWS + ONE_BODY),
                        np.zeros(INT_ROWS + N_STATS, np.int64), np.zeros(1, np.int64))
         self.finished = self.arrays[-1]
 
