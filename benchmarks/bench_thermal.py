@@ -8,7 +8,9 @@
   per path; and the parallel efficiency of 2 workers against 1 (wall time, best of rounds).
 * Lanes against the scalar thermal batch: paths per CPU-second of run_batch(workers=1) on the thermal lanes
   and of the scalar path (batch.run_thermal_scalar: thermal.run_block, one body at a time), LANE_BODIES
-  bodies of each preset at h = STEP and COST_STEP, interleaved rounds, the rows compared bit for bit.
+  bodies of each preset at h = STEP and COST_STEP, interleaved rounds, the rows compared bit for bit; and
+  on 2S lanes (the override): LLVM's vector loop over the lanes takes 16 of them per pass here, so that
+  at S = 8 the lanes run its scalar remainder (scripts/check_vectorized.py --timing).
 
     .venv/bin/python benchmarks/bench_thermal.py [ROUNDS]
 """
@@ -126,11 +128,13 @@ def lanes_against_scalar() -> None:
     cases = {f"{name} h = {step}": params.replace(sde_dt=step) for step in (STEP, COST_STEP)
              for name, params in (("isothermal", ISOTHERMAL), ("adiabatic", ADIABATIC))}
     bodies = {name: Bodies.from_parameters([params] * LANE_BODIES) for name, params in cases.items()}
+    wide = 2 * lane_count()
     for batch in bodies.values():                                  # compile / load outside the clock
         run_batch(batch.subset(np.arange(2)), 1.0, 1.0, workers=1)
+        run_batch(batch.subset(np.arange(2)), 1.0, 1.0, workers=1, lanes=wide)
         run_thermal_scalar(batch.subset(np.arange(2)), 1.0, 1.0)
     rounds = max(3, ROUNDS // 2)
-    cpu = {(name, kind): [] for name in cases for kind in ("lanes", "scalar")}
+    cpu = {(name, kind): [] for name in cases for kind in ("lanes", "scalar", "wide")}
     same = dict.fromkeys(cases, True)
     load = os.getloadavg()
     for _ in range(rounds):
@@ -140,19 +144,24 @@ def lanes_against_scalar() -> None:
             c1 = time.process_time()
             scalar = run_thermal_scalar(batch, T_END, DT_OUT)
             c2 = time.process_time()
+            wide_rows = run_batch(batch, T_END, DT_OUT, workers=1, lanes=wide)
+            c3 = time.process_time()
             cpu[name, "lanes"].append(c1 - c0)
             cpu[name, "scalar"].append(c2 - c1)
-            same[name] &= bool(np.array_equal(lanes, scalar, equal_nan=True))
+            cpu[name, "wide"].append(c3 - c2)
+            same[name] &= bool(np.array_equal(lanes, scalar, equal_nan=True)
+                               and np.array_equal(wide_rows, scalar, equal_nan=True))
     print(f"\nthermal lanes against the scalar thermal batch: paths per CPU-second, run_batch(workers=1) on "
           f"{lane_count()} lanes vs batch.run_thermal_scalar, {LANE_BODIES} bodies, t_end {T_END:g}, summaries every "
           f"{DT_OUT}; load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} before; median [min, max] of {rounds} "
           f"interleaved rounds:")
     for name in cases:
-        lanes, scalar = np.array(cpu[name, "lanes"]), np.array(cpu[name, "scalar"])
-        ratios = scalar / lanes
+        lanes, scalar, wide_cpu = (np.array(cpu[name, kind]) for kind in ("lanes", "scalar", "wide"))
+        ratios, wide_ratios = scalar / lanes, scalar / wide_cpu
         print(f"  {name:24s}: lanes {LANE_BODIES / np.median(lanes):7.1f}, scalar {LANE_BODIES / np.median(scalar):6.1f} "
-              f"paths per CPU-s: {np.median(ratios):.2f}× [{ratios.min():.2f}, {ratios.max():.2f}]; rows "
-              f"{'bit-identical' if same[name] else 'DIFFER'}")
+              f"paths per CPU-s: {np.median(ratios):.2f}× [{ratios.min():.2f}, {ratios.max():.2f}]; on {wide} lanes "
+              f"{LANE_BODIES / np.median(wide_cpu):6.1f}: {np.median(wide_ratios):.2f}× [{wide_ratios.min():.2f}, "
+              f"{wide_ratios.max():.2f}]; rows {'bit-identical' if same[name] else 'DIFFER'}")
 
 
 if __name__ == "__main__":

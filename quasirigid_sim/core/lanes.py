@@ -30,13 +30,13 @@ call costs the unboxing of two arrays, not of thirty (the node calls once per ti
 Sample times come from one array, ``times`` (:func:`.run.sample_times`, the one home
 of the schedule min(k·dt_out, t_end); the node's explicit times likewise).
 
-Another stepper plugs in at steps 3–4 and keeps the rest of the loop (refill, the
-sample rounds, the observer, accept, status, threads): a fixed-step kernel (issue
-14's thermal SDE) would advance every attempting lane by its own h into y_new
-(vector over the lanes, with per-body noise streams so that a row does not depend
-on its neighbours), accept every attempt with h_next = h, and give the samples
-inside a step from its own interpolant; a mode type selects it, as BATCH and
-SINGLE select what a sample is for.
+The thermal SDE's batch (:func:`.thermal.advance_lanes`) runs on lanes of the same
+form (layout [row·S + lane], S = len(tag); refill from a queue, ``drain``; the threads
+of :func:`.batch._scheduled`; rhs_lanes with L the runtime trip count) but in a loop
+of its own, not as a mode of _drive: its fixed steps land on the sample times (no
+dense output, no rounds), a sample's thresholds follow the lane's T, and a drift
+that misses its energy balance is redone by DOP853 through :func:`advance_single`,
+that is through _drive itself, which a mode of _drive could not call.
 """
 
 from __future__ import annotations

@@ -219,11 +219,12 @@ def run_block(y0, p, keys, rtol, atol, t_end, dt_out, n_samples, g, max_steps, o
 # --- the batch on SIMD lanes ---------------------------------------------------------------
 #
 # S bodies in lockstep, each lane its own body, random stream, h and step count, refilled as bodies finish
-# (the plan of core/lanes.py for a fixed-step kernel). Per lane, in the scalar helpers' form on its contiguous
-# copies (state, p, observer): the step's normals and first half, the second half, the sample. Across the
-# lanes: the RK4 drift (sde.rk4_lanes, on equations.rhs_lanes) and its energy balance. A lane whose drift
-# misses the balance is redone alone by the DOP853 fallback outside the vector loop (it allocates), as
-# sde.advance redoes it outside sde._steps. Every row is thermal.run_body's, bit for bit.
+# (core/lanes.py's form). Across the lanes: the step's normals (rng.lane_normals; the rare draw outside the
+# ziggurat's rectangles completed per lane), the RK4 drift (sde.rk4_lanes, on equations.rhs_lanes) and its
+# energy balance. Per lane, by the scalar path's own helpers on the lane's contiguous copies (state, p,
+# observer): the noise sub-flows of the step's two halves, its checks, the sample. A lane whose drift misses
+# the balance is redone alone by the DOP853 fallback outside the vector loop (it allocates), as sde.advance
+# redoes it outside sde._steps. Every row is thermal.run_body's, bit for bit (test_thermal_lanes.py).
 
 #: a lane's state: no body; stepping; its RK4 drift missed its energy balance (the driver redoes it); its
 #: body done (the driver writes its row)
