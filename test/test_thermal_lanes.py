@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from quasirigid_sim import SimParameters
+from quasirigid_sim.core import rng
 from quasirigid_sim.core.batch import Bodies, run_batch, run_thermal_scalar
 from quasirigid_sim.core.layout import SUMMARY
 from quasirigid_sim.core.parameters import ParameterError
@@ -78,3 +79,29 @@ def test_mixed_batch_sends_thermal_bodies_to_the_thermal_lanes_and_keeps_the_oth
     assert np.array_equal(rows[loud], run_thermal_scalar(mixed.subset(loud), T_END, DT_OUT), equal_nan=True)
     assert np.array_equal(rows[10:17], run_batch(mixed.subset(np.arange(10, 17)), T_END, DT_OUT, lanes=1),
                           equal_nan=True)
+
+
+def test_lane_normals_are_each_lanes_own_scalar_draws():
+    # every lane draws its own stream's normals of its own step and slots, the rectangles across the lanes and
+    # the draws outside them completed per lane: what rng.normals gives that body alone
+    S, steps = 8, 400
+    keys = rng.stream_key_rows(2**40 + 17, np.arange(S) * 7919, np.arange(S) % 3)
+    lane_keys = np.ascontiguousarray(keys.T).ravel()
+    slots = [(0, 12), (0, 6), (6, 12), (0, 0), (0, 12), (6, 12), (0, 12), (0, 6)]
+    first = np.array([lo for lo, _ in slots], dtype=np.int64)
+    last = np.array([hi for _, hi in slots], dtype=np.int64)
+    out, pending = np.zeros(rng.SLOTS_PER_STEP * S), np.zeros(rng.SLOTS_PER_STEP * S)
+    completed = 0
+    for k in range(steps):
+        step = np.arange(S, dtype=np.int64) * 1000 + k
+        out[:] = 0.0
+        rng.lane_normals((0,) * S, S, lane_keys, step, first, last, out, pending)
+        for lane, (lo, hi) in enumerate(slots):
+            alone = np.zeros(rng.SLOTS_PER_STEP)
+            rng.normals(keys[lane], step[lane], lo, hi - lo, alone)
+            drawn = out[lane::S].copy()
+            for j in np.flatnonzero(pending[lane::S]):
+                drawn[j] = rng.slot_normal(lane_keys, S, lane, step[lane], j)
+                completed += 1
+            assert np.array_equal(drawn, alone), (k, lane)
+    assert completed > 0.005 * steps * (last - first).sum()    # draws outside the rectangles (1.1 %) were met
