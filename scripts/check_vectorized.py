@@ -18,8 +18,11 @@ remainder loops and the per-lane parts.
 
 A packed loop runs only for as many lanes as one pass of it takes (its vector
 width times LLVM's interleave count): the census shows that it exists, not that
-S lanes enter it. ``--timing`` prints the time per lane of rhs_lanes at S, S/2 and
-2S: a per-lane time that falls at 2S means the S lanes ran the scalar remainder.
+S lanes enter it. ``--timing`` prints the time per lane of a compiled loop of
+rhs_lanes calls at S/2, S and 2S: a per-lane time that falls sharply at 2S
+suggests that S lanes ran the scalar remainder (here 23.0, 34.6 and 7.7 ns at 4,
+8 and 16 lanes, yet issue 15's batch ran as fast on 8 lanes as on 16: 1127 vs
+1132 runs per CPU-s; not explained).
 
 LLVM's tuning for AVX-512 CPUs (e.g. "rocketlake") prefers 256-bit vectors; to see
 zmm, set NUMBA_CPU_FEATURES to the host's features plus ",-prefer-256-bit".
