@@ -9,9 +9,7 @@
 * Lanes against the scalar thermal batch: paths per CPU-second of run_batch(workers=1) on the thermal lanes
   and of the scalar path (batch.run_thermal_scalar: thermal.run_block, one body at a time), LANE_BODIES
   bodies of each preset at h = STEP and COST_STEP, interleaved rounds, the rows compared bit for bit; and
-  on 2S lanes (the override): a compiled loop of rhs_lanes calls runs ~4.5× faster per lane at 16 lanes
-  than at 8 here (scripts/check_vectorized.py --timing), which suggests that at S = 8 the lanes run the
-  scalar remainder of LLVM's vector loop; this shows what the batch gains from 2S.
+  on 2S lanes (the override): what more lanes in lockstep gain.
 
     .venv/bin/python benchmarks/bench_thermal.py [ROUNDS]
 """

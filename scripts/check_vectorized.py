@@ -16,13 +16,12 @@ roots), or if any FMA (vfmadd…) was contracted: bit identity with the
 scalar algorithm needs a·b + c rounded twice. The …sd that remain are the scalar
 remainder loops and the per-lane parts.
 
-A packed loop runs only for as many lanes as one pass of it takes (its vector
-width times LLVM's interleave count): the census shows that it exists, not that
-S lanes enter it. ``--timing`` prints the time per lane of a compiled loop of
-rhs_lanes calls at S/2, S and 2S: a per-lane time that falls sharply at 2S
-suggests that S lanes ran the scalar remainder (here 23.0, 34.6 and 7.7 ns at 4,
-8 and 16 lanes, yet issue 15's batch ran as fast on 8 lanes as on 16: 1127 vs
-1132 runs per CPU-s; not explained).
+The census shows that packed code exists, not that S lanes enter it: ``--timing``
+prints the time per lane of a compiled loop of rhs_lanes calls at S/2, S and 2S,
+with the lane count L a runtime value as the drivers pass it (here 7.2-7.6 ns
+per lane at 4, 8 and 16 lanes). With L a compile-time constant (``len(tag)``)
+LLVM unrolls the lane loop fully and does not vectorize it below 16 lanes
+(22.8 ns per lane at 4 and 8, 7.5 at 16): the rhs_lanes docstring's warning.
 
 LLVM's tuning for AVX-512 CPUs (e.g. "rocketlake") prefers 256-bit vectors; to see
 zmm, set NUMBA_CPU_FEATURES to the host's features plus ",-prefer-256-bit".
@@ -116,7 +115,8 @@ def compile_kernels(lanes: int) -> dict:
 
 
 def rhs_timing(lanes: int) -> None:
-    """Nanoseconds per lane of rhs_lanes at S/2, S and 2S lanes (CPU time of a compiled loop, best of 5)."""
+    """Nanoseconds per lane of rhs_lanes at S/2, S and 2S lanes (CPU time of a compiled loop, best of 5): whether
+    the lanes enter its vector loop."""
     import time
 
     import numba
@@ -128,8 +128,9 @@ def rhs_timing(lanes: int) -> None:
 
     @numba.njit
     def calls(n, tag, y, p, out):
+        lanes = y.size // N_STATE      # a runtime trip count, as the drivers pass it (equations.rhs_lanes)
         for _ in range(n):
-            rhs_lanes(tag, len(tag), y, p, out)
+            rhs_lanes(tag, lanes, y, p, out)
 
     params = SimParameters()
     for count in sorted({max(1, lanes // 2), lanes, 2 * lanes}):
