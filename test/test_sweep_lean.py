@@ -46,7 +46,7 @@ def test_a_block_packed_as_arrays_is_the_per_point_parameters_bit_for_bit(name):
     indices = np.random.default_rng(5).permutation(spec.size)[:300]   # any order, any subset
     packed = spec.bodies(indices)
     single = Bodies.from_parameters([spec.parameters(int(i)) for i in indices], streams=indices)
-    for key in ("y0", "packed", "rtol", "atol", "keys"):
+    for key in Bodies.ARRAYS:
         got, want = getattr(packed, key), getattr(single, key)
         assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True), (name, key)
     # the array path is the one taken for the names it covers, and only without thermal noise
@@ -63,11 +63,11 @@ def test_a_dask_task_carries_its_bodies_compacted_and_gets_them_back_bit_for_bit
     bodies.y0[1::2, 0] = np.frombuffer(np.uint64(0x7FF8000000000001).tobytes(), float)[0]   # a NaN payload too
     compact = pickle.loads(pickle.dumps(CompactBodies(bodies), protocol=5))
     again = compact.bodies()
-    for key in CompactBodies.ARRAYS:
+    for key in Bodies.ARRAYS:
         got, want = getattr(again, key), getattr(bodies, key)
         assert got.dtype == want.dtype and got.shape == want.shape and (got.view("u8") == want.view("u8")).all(), key
     sent = sum(values.nbytes + row.nbytes for _, row, _, values in compact.parts.values())
-    whole = sum(getattr(bodies, key).nbytes for key in CompactBodies.ARRAYS)
+    whole = sum(getattr(bodies, key).nbytes for key in Bodies.ARRAYS)
     print(f"\n{name}: a task carries {sent} of {whole} bytes")
     assert sent < whole
     empty = CompactBodies(bodies.subset(np.arange(0))).bodies()

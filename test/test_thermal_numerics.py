@@ -263,3 +263,31 @@ def test_drift_of_a_needle_state_falls_back_and_keeps_the_energy_balance():
     print(f"\nneedle state: RK4 energy residual {residual_rk4:.2e}, after the fallback {residual:.2e} ({nfev} evaluations)")
     assert status == 0 and fell_back == 1 and nfev > 4
     assert abs(residual_rk4) > 1e-4 * 0.1 + 1e-6 * before and abs(residual) < 1e-9 * before
+
+
+@pytest.mark.parametrize("thermal", ["isothermal", "adiabatic"])
+def test_the_hot_loop_and_its_fallback_are_one_step_after_another_bit_for_bit(thermal):
+    """sde.advance (the uncounted loop, a drift that misses its balance redone by the caller) against
+    one_step fed the same normals step by step: the same states, bit for bit, on a needle path with redone
+    drifts, and the same counts."""
+    extra = {"thermal": "adiabatic", "heat_capacity": 5.0} if thermal == "adiabatic" else {}
+    params = SimParameters(temperature=0.1, sde_dt=0.05, initial_moments=[1e-2, 2e-2, 1.0],
+                           initial_rotvec=[0.3, 0.2, 0.1], **extra)
+    p = pack_parameters(params)
+    x = np.empty(N_THERMAL_STATE)
+    start_state(initial_state(params), p, x)
+    key = rng.stream_key(3)
+    steps = 200
+    loop = x.copy()
+    work = sde.workspace()
+    sde.prepare(loop, p, work[4])
+    status, next_step, taken, nfev, fallbacks, reached = sde.advance(loop, p, key, 0.0, steps * 0.05, 0, 10**6,
+                                                                     1e-10, 1e-12, work)
+    print(f"\n{thermal}: {taken} steps, {fallbacks} drifts redone, {nfev} evaluations")
+    assert status == 0 and next_step == taken == steps and reached == steps * 0.05
+    assert 5 <= fallbacks <= steps - 5 and nfev > 4 * steps   # both kinds of step, mixed
+    out = np.empty((steps + 1, N_STATE + 1))
+    assert sde.advance_with_normals(x, p.copy(), 0.05, rng.normal_table(key, 0, steps, 12), 1, 1e-10, 1e-12,
+                                    out) == 0
+    assert (out[-1, :N_STATE].view(np.uint64) == loop[:N_STATE].view(np.uint64)).all()
+    assert out[-1, N_STATE] == sde.temperature_of(loop, p)

@@ -56,6 +56,9 @@ class Bodies:
     the points are chunked.
     """
 
+    #: the arrays, each with a row per body, in the constructor's order
+    ARRAYS = ("y0", "packed", "rtol", "atol", "keys")
+
     def __init__(self, y0: np.ndarray, packed: np.ndarray, rtol: np.ndarray, atol: np.ndarray,
                  keys: np.ndarray | None = None) -> None:
         self.y0 = np.ascontiguousarray(y0, dtype=float)
@@ -76,7 +79,7 @@ class Bodies:
 
     def subset(self, index: np.ndarray) -> Bodies:
         """The bodies ``index`` (their random streams kept)."""
-        return Bodies(self.y0[index], self.packed[index], self.rtol[index], self.atol[index], self.keys[index])
+        return Bodies(*(getattr(self, name)[index] for name in self.ARRAYS))
 
     @classmethod
     def from_parameters(cls, params: Sequence[SimParameters], streams: Sequence[int] | None = None,

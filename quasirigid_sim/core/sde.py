@@ -101,11 +101,16 @@ def workspace():  # pragma: no cover - compiled
 @inline_kernel
 def cos_sin(x):  # pragma: no cover - compiled
     """(cos x, sin x), by their series to x¹⁰ / x¹¹ for small x."""
-    if abs(x) < _SERIES_ANGLE:      # constant reciprocals (folded), not divisions: on the step's critical path
+    if abs(x) < _SERIES_ANGLE:
+        # on the adiabatic step's critical path (each turn needs the one before): constant reciprocals
+        # (folded), not divisions, and the polynomials in x² by Estrin's scheme (in pairs, then x⁴):
+        # 3 multiply-add levels after x⁴ instead of Horner's 5
         x2 = x * x
-        c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24 + x2 * (-1.0 / 720 + x2 * (1.0 / 40320 - x2 * (1.0 / 3628800)))))
-        s = x * (1.0 + x2 * (-1.0 / 6 + x2 * (1.0 / 120 + x2 * (-1.0 / 5040 + x2 * (1.0 / 362880
-                                                                                     - x2 * (1.0 / 39916800))))))
+        x4 = x2 * x2
+        c = (1.0 - 0.5 * x2) + x4 * ((1.0 / 24 - x2 * (1.0 / 720))
+                                     + x4 * (1.0 / 40320 - x2 * (1.0 / 3628800)))
+        s = x * ((1.0 - x2 * (1.0 / 6)) + x4 * ((1.0 / 120 - x2 * (1.0 / 5040))
+                                                + x4 * (1.0 / 362880 - x2 * (1.0 / 39916800))))
         return c, s
     return math.cos(x), math.sin(x)
 
@@ -133,9 +138,9 @@ def _turn_quaternion(x, axis, c, s):  # pragma: no cover - compiled
 
 @inline_kernel
 def _normalise(x):  # pragma: no cover - compiled
-    norm = quaternion_norm(x)
+    inverse = 1.0 / quaternion_norm(x)    # one division, not four
     for k in range(4):
-        x[k] /= norm
+        x[k] *= inverse
 
 
 @inline_kernel
@@ -364,7 +369,8 @@ def _adiabatic_turn(x, axis, coef, dw, sb, inv_i):  # pragma: no cover - compile
     v = -(s2 * s2 - s1 * s1) * delta * inv_g
     y = coef * math.sqrt(g0) * dw
     if abs(0.5 * u * y) < 0.05:
-        phi = y * (1.0 + y * (0.25 * u + y * (v * (1.0 / 12.0) + y * u * (v - 8.0) * (1.0 / 96.0))))
+        # the same polynomial by Estrin's scheme (y² beside the pairs): shorter latency, as in cos_sin
+        phi = y * ((1.0 + 0.25 * u * y) + (y * y) * (v * (1.0 / 12.0) + y * (u * (v - 8.0) * (1.0 / 96.0))))
     else:
         phi = _turn_angle_rk4(total, k_axis, s1, s2, u1, u2, coef, dw)
     ch, sh = cos_sin(0.5 * phi)   # the half angle turns the quaternion; the double-angle formulas, s
@@ -400,8 +406,8 @@ def _adiabatic_kicks(x, coef, sq, xi, first):  # pragma: no cover - compiled
 @inline_kernel
 def _adiabatic_turns(x, p, coef, sq, xi, first, sb, inv_i):  # pragma: no cover - compiled
     """X_α for α = 0, 1, 2 (first half) or 2, 1, 0 (second half); False if ℰ went negative."""
-    norm = quaternion_norm(x)
-    sb[0], sb[1], sb[2] = body_angular_momentum(x[0] / norm, x[1] / norm, x[2] / norm, x[3] / norm,
+    inverse = 1.0 / quaternion_norm(x)    # one division, not four: the turns wait for sb
+    sb[0], sb[1], sb[2] = body_angular_momentum(x[0] * inverse, x[1] * inverse, x[2] * inverse, x[3] * inverse,
                                                 p[P_S], p[P_S + 1], p[P_S + 2])
     m0, m1, m2 = current_moments(x, p)
     i0, i1, i2 = principal_inertia(m0, m1, m2)

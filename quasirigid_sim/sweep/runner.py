@@ -152,11 +152,9 @@ class CompactBodies:
     varies 7 of the 42 numbers per body: 1.1 of 6.7 MB pickled for 20 000 bodies). Bit for bit: columns are
     compared as bits, so -0.0 and 0.0, or two NaNs of different payloads, stay what they were."""
 
-    ARRAYS = ("y0", "packed", "rtol", "atol", "keys")
-
     def __init__(self, bodies: Bodies) -> None:
         self.n = len(bodies)
-        self.parts = {name: self._columns(getattr(bodies, name)) for name in self.ARRAYS}
+        self.parts = {name: self._columns(getattr(bodies, name)) for name in Bodies.ARRAYS}
 
     def _columns(self, array: np.ndarray) -> tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
         flat = np.ascontiguousarray(array).reshape(self.n, math.prod(array.shape[1:]))
