@@ -40,6 +40,14 @@ SPECS = {
 }
 
 
+def test_the_list_of_a_body_s_arrays_is_the_constructor_s():
+    """Bodies.ARRAYS names what the tests below (and CompactBodies, subset) go through: every array the
+    constructor takes, in its order."""
+    import inspect
+
+    assert Bodies.ARRAYS == tuple(inspect.signature(Bodies).parameters)
+
+
 @pytest.mark.parametrize("name", SPECS)
 def test_a_block_packed_as_arrays_is_the_per_point_parameters_bit_for_bit(name):
     spec = parse_spec(SPECS[name])
@@ -182,3 +190,19 @@ def test_a_random_design_drawn_block_by_block_is_the_whole_draw():
     spec = parse_spec({"samples": {"n": 50, "seed": 4, "design": "random", "ranges": {"d": [0, 0.4], "gamma": [0, 1]}}})
     assert np.array_equal([list(spec.point(i).values()) for i in range(50)],
                           np.random.default_rng(4).random((50, 2)) * [0.4, 1.0])
+
+
+def test_bodies_refuse_keys_the_random_streams_would_cut():
+    """A stream key's words are read as 32 bits (the replica as 16): a wider one would be cut silently
+    and two bodies would share a stream, so Bodies refuses it; the largest values are accepted."""
+    from quasirigid_sim import SimParameters
+    from quasirigid_sim.core.layout import REPLICA_LIMIT
+
+    one = Bodies.from_parameters([SimParameters(temperature=0.1, seed=7)])
+    for column, largest in ((0, 2**32 - 1), (1, 2**32 - 1), (2, 2**32 - 1), (3, REPLICA_LIMIT - 1)):
+        keys = one.keys.copy()
+        keys[0, column] = largest
+        Bodies(one.y0, one.packed, one.rtol, one.atol, keys)
+        keys[0, column] = largest + 1
+        with pytest.raises(ValueError, match="keys outside"):
+            Bodies(one.y0, one.packed, one.rtol, one.atol, keys)

@@ -63,7 +63,8 @@ def test_lane_rows_are_the_scalar_thermal_rows_bit_for_bit(bodies, lanes):
 
 
 def test_lane_rows_match_with_two_workers_and_a_step_limit(bodies):
-    # a step limit stops bodies mid-interval (status MAX_STEPS) while their neighbours run on
+    # a step limit stops bodies (status MAX_STEPS, at the sample whose interval would pass it) while their
+    # neighbours run on
     reference = run_thermal_scalar(bodies, T_END, DT_OUT, max_steps=40)
     rows = run_batch(bodies, T_END, DT_OUT, workers=2, max_steps=40, lanes=4)
     assert (reference[:, SUMMARY.offset("status")] != 0).sum() >= 20
@@ -105,3 +106,29 @@ def test_lane_normals_are_each_lanes_own_scalar_draws():
                 completed += 1
             assert np.array_equal(drawn, alone), (k, lane)
     assert completed > 0.005 * steps * (last - first).sum()    # draws outside the rectangles (1.1 %) were met
+
+
+@pytest.mark.parametrize("lanes", [8, 3])
+def test_bodies_that_fail_mid_interval_keep_their_rows_bit_for_bit(lanes):
+    """A step that fails ends its body where the step began, and the lane takes the next body: the rows,
+    times and counts included, are the scalar path's. Valid bodies do not fail (their step is checked
+    against the drift's fastest mode, which grows as 1/C), so the adiabatic bodies get C = 0.01 in their
+    packed parameters past that check: their thermal energy goes negative (NONFINITE) after a random
+    number of steps."""
+    from quasirigid_sim.core.dop853 import NONFINITE
+    from quasirigid_sim.core.layout import P_HEAT_CAPACITY
+
+    bodies = Bodies.from_parameters(thermal_points(90, seed=12))
+    packed = bodies.packed.copy()
+    packed[np.isfinite(packed[:, P_HEAT_CAPACITY]), P_HEAT_CAPACITY] = 0.01
+    bodies = Bodies(bodies.y0, packed, bodies.rtol, bodies.atol, bodies.keys)
+    reference = run_thermal_scalar(bodies, T_END, DT_OUT)
+    status = reference[:, SUMMARY.offset("status")]
+    failed = status == NONFINITE
+    steps = reference[:, SUMMARY.offset("steps")]
+    print(f"\n{failed.sum()} of {len(bodies)} failed, after {np.unique(steps[failed])} steps")
+    assert failed.sum() >= 10 and (status == 0).sum() >= 45   # both kinds, failures at many step counts
+    assert len(np.unique(steps[failed])) >= 5
+    rows = run_batch(bodies, T_END, DT_OUT, workers=1, lanes=lanes)
+    differ = ~((rows == reference) | (np.isnan(rows) & np.isnan(reference)))
+    assert not differ.any(), f"{differ.any(axis=1).sum()} rows differ, first {np.flatnonzero(differ.any(axis=1))[:5]}"

@@ -286,8 +286,19 @@ def test_the_hot_loop_and_its_fallback_are_one_step_after_another_bit_for_bit(th
     print(f"\n{thermal}: {taken} steps, {fallbacks} drifts redone, {nfev} evaluations")
     assert status == 0 and next_step == taken == steps and reached == steps * 0.05
     assert 5 <= fallbacks <= steps - 5 and nfev > 4 * steps   # both kinds of step, mixed
+    normals = rng.normal_table(key, 0, steps, 12)
     out = np.empty((steps + 1, N_STATE + 1))
-    assert sde.advance_with_normals(x, p.copy(), 0.05, rng.normal_table(key, 0, steps, 12), 1, 1e-10, 1e-12,
-                                    out) == 0
+    assert sde.advance_with_normals(x.copy(), p.copy(), 0.05, normals, 1, 1e-10, 1e-12, out) == 0
     assert (out[-1, :N_STATE].view(np.uint64) == loop[:N_STATE].view(np.uint64)).all()
     assert out[-1, N_STATE] == sde.temperature_of(loop, p)
+    # the counts: one_step by one_step, as advance_with_normals takes them
+    y, q, one = x.copy(), p.copy(), sde.workspace()
+    sde.prepare(y, q, one[4])
+    _, turning = sde.amplitudes(q, 0.05, one)
+    counted = np.zeros(2, np.int64)
+    for k in range(steps):
+        status, n, fell_back = sde.one_step(y, q, one[4], 0.05, normals[k], 1e-10, 1e-12, turning, one)
+        assert status == 0
+        counted += (n, fell_back)
+    assert (y.view(np.uint64) == loop.view(np.uint64)).all()
+    assert (nfev, fallbacks) == tuple(counted)

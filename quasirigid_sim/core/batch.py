@@ -36,7 +36,7 @@ from . import thermal
 from ._compiled import default_workers
 from .equations import initial_state, pack_parameters
 from .lanes import STAT_FINISHED, Lanes, lane_count
-from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_NOISE, P_REST, P_S, P_SDE_DT
+from .layout import N_PARAMS, N_STATE, N_SUMMARY, P_GAMMA, P_NOISE, P_REST, P_S, P_SDE_DT, REPLICA_LIMIT
 from .parameters import SimParameters
 from .run import sample_count, sample_times
 from .summary import DetectorSettings
@@ -45,6 +45,10 @@ from .summary import DetectorSettings
 BLOCK = 64
 #: at least this many blocks per thread (small batches: every thread gets work)
 BLOCKS_PER_THREAD = 4
+
+
+#: the default bound on one body's steps (a guard against a stalled run: status MAX_STEPS)
+STEP_LIMIT = 1_000_000
 
 
 class Bodies:
@@ -73,13 +77,16 @@ class Bodies:
         if self.y0.shape != (n, N_STATE) or self.packed.shape != (n, N_PARAMS) or self.rtol.shape != (n,) \
                 or self.atol.shape != (n,) or self.keys.shape != (n, 4):
             raise ValueError("Bodies: inconsistent shapes")
+        # the random streams read 32 bits of each key word, 16 of the replica's (rng.stream_key_rows)
+        if n and ((self.keys[:, :3] >> 32).any() or self.keys[:, 3].max() >= REPLICA_LIMIT):
+            raise ValueError(f"Bodies: keys outside (seed low, seed high, stream) < 2^32, replica < {REPLICA_LIMIT}")
 
     def __len__(self) -> int:
         return self.y0.shape[0]
 
     def subset(self, index: np.ndarray) -> Bodies:
         """The bodies ``index`` (their random streams kept)."""
-        return Bodies(*(getattr(self, name)[index] for name in self.ARRAYS))
+        return Bodies(**{name: getattr(self, name)[index] for name in self.ARRAYS})
 
     @classmethod
     def from_parameters(cls, params: Sequence[SimParameters], streams: Sequence[int] | None = None,
@@ -108,7 +115,7 @@ def cost_order(bodies: Bodies) -> np.ndarray:
 
 
 def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
-              workers: int | None = None, max_steps: int = 1_000_000,
+              workers: int | None = None, max_steps: int = STEP_LIMIT,
               progress: Callable[[int], None] | None = None, lanes: int | None = None) -> np.ndarray:
     """Summary rows (N, N_SUMMARY) of every body run from t = 0 to t_end.
 
@@ -131,7 +138,7 @@ def run_batch(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSet
 
 
 def run_thermal_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
-                      workers: int | None = None, max_steps: int = 1_000_000,
+                      workers: int | None = None, max_steps: int = STEP_LIMIT,
                       progress: Callable[[int], None] | None = None, lanes: int | None = None) -> np.ndarray:
     """:func:`run_batch` of bodies that all have thermal noise, on the thermal lanes (:mod:`.thermal`).
 
@@ -151,7 +158,7 @@ def run_thermal_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: Det
 
 
 def run_thermal_scalar(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
-                       max_steps: int = 1_000_000) -> np.ndarray:
+                       max_steps: int = STEP_LIMIT) -> np.ndarray:
     """The thermal rows one body after another on one thread (:func:`.thermal.run_block`, the scalar path
     the lanes reproduce bit for bit): the reference of the tests and benchmarks/bench_thermal.py."""
     out = np.full((len(bodies), N_SUMMARY), np.nan)
@@ -161,7 +168,7 @@ def run_thermal_scalar(bodies: Bodies, t_end: float, dt_out: float, settings: De
 
 
 def run_lanes(bodies: Bodies, t_end: float, dt_out: float, settings: DetectorSettings | None = None,
-              workers: int | None = None, max_steps: int = 1_000_000,
+              workers: int | None = None, max_steps: int = STEP_LIMIT,
               progress: Callable[[int], None] | None = None, lanes: int | None = None,
               observe: bool = True) -> np.ndarray:
     """:func:`run_batch`; ``observe`` False evaluates the samples without observing them.

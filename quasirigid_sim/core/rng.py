@@ -39,6 +39,8 @@ _SHIFT = np.uint64(32)
 _INV_2_32 = 1.0 / 4294967296.0
 #: normals of one step: 3 Philox blocks
 SLOTS_PER_STEP = 12
+if SLOTS_PER_STEP % 4:   # lane_normals draws the slots four at a time (one Philox block each)
+    raise ImportError("SLOTS_PER_STEP must be a multiple of 4")
 #: word 3's flag of a rejected slot's extra uniforms
 FALLBACK = 0x8000
 

@@ -77,8 +77,9 @@ STEP_COUNT_MAX = 2.0 ** 62
 #: the moment bound at T > 0 allows E_mech(0) + THERMAL_MARGIN·T (isothermal; an adiabatic body has
 #: E_mech ≤ E_mech(0) + ℰ(0) exactly): V_el beyond it has Boltzmann weight < e^-40 at the bound's factor 2
 THERMAL_MARGIN = 10.0
-#: below this |angle| cos and sin come from their Taylor series (error < 1e-21): the steps' angles are that
-#: small, and libm's cos and sin cost ~10× more
+#: below this |angle| cos and sin come from their Taylor series (truncated after x¹⁰ / x¹¹: < 1e-21; the sums
+#: round to libm's results or 1 ulp beside them): the steps' angles are that small, and libm's cos and sin
+#: cost ~10× more
 _SERIES_ANGLE = 0.05
 
 
@@ -104,13 +105,14 @@ def cos_sin(x):  # pragma: no cover - compiled
     if abs(x) < _SERIES_ANGLE:
         # on the adiabatic step's critical path (each turn needs the one before): constant reciprocals
         # (folded), not divisions, and the polynomials in x² by Estrin's scheme (in pairs, then x⁴):
-        # 3 multiply-add levels after x⁴ instead of Horner's 5
+        # 3 multiply-add levels after x⁴ instead of Horner's 5. The leading 1 (and x) is added last, to the
+        # small rest: added first, its rounding made 1 in 5 results differ from libm's by an ulp
         x2 = x * x
         x4 = x2 * x2
-        c = (1.0 - 0.5 * x2) + x4 * ((1.0 / 24 - x2 * (1.0 / 720))
-                                     + x4 * (1.0 / 40320 - x2 * (1.0 / 3628800)))
-        s = x * ((1.0 - x2 * (1.0 / 6)) + x4 * ((1.0 / 120 - x2 * (1.0 / 5040))
-                                                + x4 * (1.0 / 362880 - x2 * (1.0 / 39916800))))
+        c = 1.0 + ((-0.5 * x2) + x4 * ((1.0 / 24 - x2 * (1.0 / 720))
+                                       + x4 * (1.0 / 40320 - x2 * (1.0 / 3628800))))
+        s = x + x * ((-x2 * (1.0 / 6)) + x4 * ((1.0 / 120 - x2 * (1.0 / 5040))
+                                               + x4 * (1.0 / 362880 - x2 * (1.0 / 39916800))))
         return c, s
     return math.cos(x), math.sin(x)
 

@@ -232,13 +232,13 @@ IDLE, STEPPING, REDO, DONE = 0, 1, 2, 3
 #: per-lane floats (rows of S): t, the interval's start, its step h, A_T of the last sample, the losses before the
 #: drift, the T of its energy check, E_mech and E_mech + losses before it, |S|, the drift kept its balance
 F_T, F_T0, F_H, F_SPREAD, F_LOSSES, F_TEMPERATURE, F_MECH, F_BEFORE, F_S_NORM, F_BALANCED = range(10)
-N_LANE_FLOATS = 10
+N_LANE_FLOATS = F_BALANCED + 1
 #: per-lane ints: the body, the lane's state, solver status, the sample stepped to, steps taken of the
 #: interval's n, the step index (it names the normals), steps, evaluations, redone drifts, kicking, turning, the
 #: step's first half kept ℰ ≥ 0, the slots of the step's normals (first, last + 1)
 I_BODY, I_STATE, I_STATUS, I_SAMPLE, I_K, I_N, I_STEP, I_NSTEPS, I_NFEV, I_FALLBACKS, I_KICKING, I_TURNING, \
     I_OK, I_FIRST, I_LAST = range(15)
-N_LANE_INTS = 15
+N_LANE_INTS = I_LAST + 1
 
 
 @inline_kernel
@@ -301,7 +301,7 @@ def _drift_lanes(tag, L, X, PL, hl, K, lf):  # pragma: no cover - compiled
 
 
 @uncounted_kernel
-def _lane_steps(tag, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf,
+def _lane_steps(tag, times, g, max_steps, xs, ps, X, PL, K, xi, amp, sb, inv_i, os, locs, lf,
                 li, hl, kl, xl, pending):  # pragma: no cover - compiled
     """Steps of every STEPPING lane in lockstep until a lane needs the driver (REDO or DONE) or none steps.
 
@@ -387,7 +387,8 @@ def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, 
                   drain):  # pragma: no cover - compiled
     """Run the bodies ``queue`` (indices into y0, P, keys, rtol, atol) on the S = len(tag) lanes of the
     workspace ``ws`` (ThermalLanes.arrays), their rows into ``out``. Returns how many it took, when the
-    queue is used up and a lane wants a body (``drain`` False: the lanes keep their bodies for the next call)
+    queue is used up and a lane wants a body (``drain`` False: the lanes keep their bodies for the next call,
+    which must pass the same y0, P, keys, rtol, atol and out: a lane holds its body's index into them)
     or when no lane has a body."""
     xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl, kl, xl, pending, lane_floats, lane_ints, \
         finished = ws
@@ -429,7 +430,7 @@ def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, 
             stepping = stepping or li[I_STATE, lane] == STEPPING
         if (wants and not drain) or not stepping:
             return taken
-        _lane_steps(tag, times, g, max_steps, xs, ps, pks, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl,
+        _lane_steps(tag, times, g, max_steps, xs, ps, X, PL, K, xi, amp, sb, inv_i, os, locs, lf, li, hl,
                     kl, xl, pending)
 
 
@@ -438,7 +439,8 @@ class ThermalLanes:
 
     Per lane its body's contiguous copies (extended state, p, p with d, γ × κ, observer, thresholds: the
     scalar helpers' form), the drift's lane arrays [row·S + lane] (state, parameters, RK4 stages), and the
-    lane's numbers (F_*, I_*); one DOP853 workspace for the redone drifts.
+    lane's numbers (F_*, I_*); one DOP853 workspace for the redone drifts. ``arrays`` is in the order
+    advance_lanes unpacks it (a reorder must change both).
     """
 
     def __init__(self, count: int, n_settings: int) -> None:
@@ -463,6 +465,8 @@ class ThermalLanes:
                       atol: np.ndarray, queue: np.ndarray, times: np.ndarray, settings: np.ndarray, max_steps: int,
                       out: np.ndarray, drain: bool) -> int:
         """Run the bodies ``queue`` on the lanes (see advance_lanes); returns how many it took."""
+        if times.size == 0:
+            raise ValueError("times: the sample times, at least one (run.sample_times)")
         return advance_lanes(self.tag, self.arrays, y0, packed, keys, rtol, atol, queue, times, settings, max_steps,
                              out, drain)
 
