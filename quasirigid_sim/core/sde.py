@@ -177,6 +177,12 @@ def is_adiabatic(p):  # pragma: no cover - compiled
 
 
 @inline_kernel
+def drift_parameters(p, pk, adiabatic):  # pragma: no cover - compiled
+    """The parameters the drift runs on: pk (p with d, γ × κ, :func:`prepare`) for an adiabatic body, else p."""
+    return pk if adiabatic else p
+
+
+@inline_kernel
 def temperature_of(x, p):  # pragma: no cover - compiled
     """T now: ℰ/C of an adiabatic body, the bath's T otherwise."""
     if is_adiabatic(p):
@@ -560,12 +566,12 @@ def end_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses, sta
 
 
 @inline_kernel
-def redo_drift(x, p, q, adiabatic, turning, h, xi, turn, kick, sb, inv_i, ok, rtol, atol, lane_floats,
+def redo_drift(x, p, pk, adiabatic, turning, h, xi, turn, kick, sb, inv_i, ok, rtol, atol, lane_floats,
                lane_ints):  # pragma: no cover - compiled
     """A step whose RK4 drift missed its energy balance (x: after the first half, ``ok`` its flag): the drift
-    redone by DOP853 on q from the same state, then the end of the step: (status, DOP853's evaluations)."""
+    redone by DOP853 from the same state, then the end of the step: (status, DOP853's evaluations)."""
     losses = x[E_DIFFUSION] + x[E_FRICTION]
-    status, evals = _drift_adaptive(x, q, h, rtol, atol, lane_floats, lane_ints)
+    status, evals = _drift_adaptive(x, drift_parameters(p, pk, adiabatic), h, rtol, atol, lane_floats, lane_ints)
     return end_step(x, p, adiabatic, turning, h, xi, turn, kick, sb, inv_i, losses, status, ok), evals
 
 
@@ -590,12 +596,10 @@ def one_step(x, p, pk, h, xi, rtol, atol, turning, work):  # pragma: no cover - 
     """
     stages, lane_floats, lane_ints, _, _, sb, inv_i, amp, hv = work
     adiabatic = is_adiabatic(p)
-    q = pk if adiabatic else p
     hv[0] = h
-    ok = _first_half(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i)
-    losses = x[E_DIFFUSION] + x[E_FRICTION]
-    status, nfev, fell_back = drift(x, q, hv, _drift_temperature(x, p), rtol, atol, stages[0], stages[1], stages[2],
-                                    stages[3], stages[4], stages[5], lane_floats, lane_ints)
+    ok, losses, temperature = begin_step(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i)
+    status, nfev, fell_back = drift(x, drift_parameters(p, pk, adiabatic), hv, temperature, rtol, atol, stages[0],
+                                    stages[1], stages[2], stages[3], stages[4], stages[5], lane_floats, lane_ints)
     return end_step(x, p, adiabatic, turning, h, xi, amp[0], amp[1], sb, inv_i, losses, status, ok), nfev, fell_back
 
 
@@ -615,7 +619,7 @@ def _steps(x, p, pk, key, step, k, n, hv, kicking, turning, xi, turn, kick, sb, 
     µs, bench_thermal.py). The fallback (it allocates) runs in the caller.
     """
     adiabatic = is_adiabatic(p)
-    q = pk if adiabatic else p
+    q = drift_parameters(p, pk, adiabatic)
     h = hv[0]
     while k < n:
         ok, losses, temperature = start_step(x, p, key, step, adiabatic, kicking, turning, h, xi, turn, kick, sb,
@@ -656,7 +660,7 @@ def advance(x, p, key, t0, t1, step, max_steps, rtol, atol, work):  # pragma: no
         nfev += 4 * (done - k)
         k = done
         if status == REDO_DRIFT:    # step k's drift, redone by DOP853 from the same state
-            status, evals = redo_drift(x, p, pk if adiabatic else p, adiabatic, turning, h, xi, turn, kick, sb, inv_i,
+            status, evals = redo_drift(x, p, pk, adiabatic, turning, h, xi, turn, kick, sb, inv_i,
                                        ok, rtol, atol, lane_floats, lane_ints)
             nfev += 4 + evals
             fallbacks += 1

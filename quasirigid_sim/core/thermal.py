@@ -370,7 +370,7 @@ def _load_lane(tag, lane, b, y0, P, keys, times, g, max_steps, xs, ps, pks, PL, 
     start_state(y0[b], p, x)
     sde.prepare(x, p, pks[lane])
     init_observer(os[lane])
-    q = pks[lane] if sde.is_adiabatic(p) else p
+    q = sde.drift_parameters(p, pks[lane], sde.is_adiabatic(p))
     for k in range(N_PARAMS):
         PL[k * S + lane] = q[k]
     for w in range(4):
@@ -401,7 +401,7 @@ def advance_lanes(tag, ws, y0, P, keys, rtol, atol, queue, times, g, max_steps, 
                 b = li[I_BODY, lane]
                 x, p = xs[lane], ps[lane]
                 adiabatic = sde.is_adiabatic(p)
-                status, evals = sde.redo_drift(x, p, pks[lane] if adiabatic else p, adiabatic, li[I_TURNING, lane] != 0,
+                status, evals = sde.redo_drift(x, p, pks[lane], adiabatic, li[I_TURNING, lane] != 0,
                                                lf[F_H, lane], xi[lane], amp[lane, 0], amp[lane, 1], sb[lane],
                                                inv_i[lane], li[I_OK, lane] != 0, rtol[b], atol[b], lane_floats,
                                                lane_ints)
