@@ -341,6 +341,7 @@ def test_a_ctrl_c_while_the_template_is_written_leaves_no_hidden_sibling(tmp_pat
     import os
     import signal
     import threading
+    import time
 
     from quasirigid_sim.sweep import SweepInterrupted
 
@@ -355,12 +356,15 @@ def test_a_ctrl_c_while_the_template_is_written_leaves_no_hidden_sibling(tmp_pat
                 seen.set()
                 os.kill(os.getpid(), signal.SIGINT)
                 return
+            time.sleep(0.001)   # the creation takes ~1 s: a poll per ms, not a loop holding the GIL
 
     watcher = threading.Thread(target=interrupt_when_creating, daemon=True)
     watcher.start()
-    with pytest.raises(SweepInterrupted):
-        run_sweep(spec, out, progress=False)
-    seen.set()
+    try:
+        with pytest.raises(SweepInterrupted):
+            run_sweep(spec, out, progress=False)
+    finally:   # the watcher never outlives the test
+        seen.set()
     assert list(tmp_path.glob(".big.zarr.*")) == []                  # no half-written template beside it
     assert (out / ".zmetadata").exists()                              # the template was finished, then the stop
     run_sweep(spec, out, resume=True, progress=False)

@@ -356,6 +356,28 @@ def _flag_chunks(store: Path) -> int:
         if folder.is_dir() else 0
 
 
+def test_a_ctrl_c_just_after_a_block_is_flagged_counts_that_block(tmp_path, monkeypatch):
+    """A SIGINT that arrives once a block's flags are on disk but before the driver has counted it (the
+    window the real-Ctrl-C test below polls into, wide on a loaded machine): the stop's message counts it."""
+    from quasirigid_sim.sweep import SweepInterrupted, runner
+
+    real = runner._BlockWriter.write
+    writes = []
+
+    def write(self, block, rows):
+        real(self, block, rows)
+        writes.append(block)
+        if len(writes) == 2:
+            os.kill(os.getpid(), signal.SIGINT)   # the second block is flagged
+
+    monkeypatch.setattr(runner._BlockWriter, "write", write)
+    out = tmp_path / "s.zarr"
+    with pytest.raises(SweepInterrupted) as stop:
+        run_sweep(parse_spec(SMALL), out, progress=False)
+    assert stop.value.chunks_done == 2 == int(_open(out)["completed"].sum()) // 2, str(stop.value)
+    assert "2 of 4 chunks" in str(stop.value)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("workers", [None, 2])
 def test_ctrl_c_is_one_line_rc_130_no_process_left_and_the_store_resumes(tmp_path, workers):

@@ -770,11 +770,13 @@ def _run_pending(spec: SweepSpec, out: Path, pending: list[tuple[slice, ...]], c
                 try:
                     with _sigint_deferred(finishing if done["chunks"] + 1 == len(pending) else None):
                         writer.write(block, rows)
+                        # counted before a deferred Ctrl-C is raised: the stop's message counts every
+                        # block whose flags are on disk
+                        done["chunks"] += 1
+                        done["points"] += rows.shape[0]
                 except OSError as err:
                     raise SweepStopped(f"writing a chunk failed ({err.strerror or err})", out, done["chunks"],
                                        len(pending), done["points"]) from None
-                done["chunks"] += 1
-                done["points"] += rows.shape[0]
                 bar.add(rows.shape[0])
                 if on_block is not None:
                     on_block(done["chunks"])
