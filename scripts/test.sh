@@ -16,4 +16,8 @@ export RERUN_ANALYTICS=0 RERUN_TELEMETRY_ENABLED=false
 rerun_bin=$(.venv/bin/python -c 'import os, rerun_cli; print(os.path.dirname(rerun_cli.__file__))')/rerun
 "$rerun_bin" analytics disable >/dev/null 2>&1 || true
 .venv/bin/ruff check .
+# the kernels compiled before any test starts a node: an edit to core/*.py starts a new numba cache, and a
+# node compiling its T > 0 kernels mid-test (tens of seconds, holding its lock) outlasts the tests' waits
+# for its parameter answers and topics (1 s when the cache is warm)
+.venv/bin/python -m quasirigid_sim.core.warmup
 .venv/bin/python -m pytest "$@"
